@@ -1,0 +1,2 @@
+# The model is the plant.
+_target_: sdsnet.perturbations.NoPerturbation

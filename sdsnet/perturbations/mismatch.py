@@ -1,0 +1,106 @@
+"""Parameter mismatch between the model and the true plant."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+
+from sdsnet.plants.base import ControlAffinePlant, ParamValue
+
+
+class Perturbation:
+    """What makes the world differ from the model.
+
+    Contract: ``model_plant(nominal)`` returns the plant the analytic model is built from (its
+    belief); ``plant_params(nominal)`` returns the parameter values of the *true* plant for the
+    episodes marked ``perturbed`` (a dict, merged over the nominal values). ``validate(nominal)``
+    raises ``ValueError`` naming the key for anything the plant does not have.
+    The base class is the identity (no perturbation).
+    """
+
+    def validate(self, nominal: ControlAffinePlant) -> None:
+        """Check the perturbation against the plant; raise ``ValueError`` naming the bad key."""
+
+    def model_plant(self, nominal: ControlAffinePlant) -> ControlAffinePlant:
+        """The plant the model believes in."""
+        return nominal.with_params()
+
+    def plant_params(self, nominal: ControlAffinePlant) -> dict[str, ParamValue]:
+        """Parameter overrides of the true plant for perturbed episodes."""
+        return {}
+
+    def describe(self) -> str:
+        """One line for logs and tables."""
+        return "none"
+
+
+class NoPerturbation(Perturbation):
+    """Model and plant are the same."""
+
+
+class ParameterMismatch(Perturbation):
+    """The model's and/or the true plant's parameters differ from the nominal ones.
+
+    ``model_params`` / ``plant_params`` set absolute values; ``model_scale`` / ``plant_scale``
+    multiply the nominal value (elementwise for matrices). E.g. the paper's approximate bioreactor
+    model ``γ̃ = γ/1.13`` is ``model_scale={gamma: 0.88496}``; a plant whose γ is 13 % above the
+    one the model learnt is ``plant_scale={gamma: 1.13}``.
+    """
+
+    def __init__(
+        self,
+        model_params: Mapping[str, ParamValue] | None = None,
+        model_scale: Mapping[str, float] | None = None,
+        plant_params: Mapping[str, ParamValue] | None = None,
+        plant_scale: Mapping[str, float] | None = None,
+    ) -> None:
+        self.model_values = dict(model_params or {})
+        self.model_scale = dict(model_scale or {})
+        self.plant_values = dict(plant_params or {})
+        self.plant_scale = dict(plant_scale or {})
+        for key, scales in (("model_scale", self.model_scale), ("plant_scale", self.plant_scale)):
+            for name, factor in scales.items():
+                if not isinstance(factor, (int, float)) or not factor > 0:
+                    raise ValueError(f"perturbation.{key}.{name}={factor!r} must be a number > 0")
+        for name in set(self.model_values) & set(self.model_scale):
+            raise ValueError(f"perturbation: {name} is in both model_params and model_scale; give one")
+        for name in set(self.plant_values) & set(self.plant_scale):
+            raise ValueError(f"perturbation: {name} is in both plant_params and plant_scale; give one")
+
+    def validate(self, nominal: ControlAffinePlant) -> None:
+        for key, names in (
+            ("model_params", self.model_values),
+            ("model_scale", self.model_scale),
+            ("plant_params", self.plant_values),
+            ("plant_scale", self.plant_scale),
+        ):
+            unknown = sorted(set(names) - set(nominal.params))
+            if unknown:
+                raise ValueError(
+                    f"perturbation.{key}: unknown parameter(s) {unknown} for {type(nominal).__name__}; "
+                    f"allowed: {sorted(nominal.params)}"
+                )
+        # building both plants validates the values against the plant's ranges
+        self.model_plant(nominal)
+        nominal.with_params(**self.plant_params(nominal))
+
+    @staticmethod
+    def _apply(nominal: ControlAffinePlant, values: dict, scale: dict) -> dict[str, ParamValue]:
+        out: dict[str, ParamValue] = {k: torch.as_tensor(v, dtype=nominal.dtype) for k, v in values.items()}
+        for name, factor in scale.items():
+            out[name] = nominal.params[name] * factor
+        return out
+
+    def model_plant(self, nominal: ControlAffinePlant) -> ControlAffinePlant:
+        return nominal.with_params(**self._apply(nominal, self.model_values, self.model_scale))
+
+    def plant_params(self, nominal: ControlAffinePlant) -> dict[str, ParamValue]:
+        return self._apply(nominal, self.plant_values, self.plant_scale)
+
+    def describe(self) -> str:
+        parts = [f"model.{k}={v}" for k, v in self.model_values.items()]
+        parts += [f"model.{k}×{v}" for k, v in self.model_scale.items()]
+        parts += [f"plant.{k}={v}" for k, v in self.plant_values.items()]
+        parts += [f"plant.{k}×{v}" for k, v in self.plant_scale.items()]
+        return ", ".join(parts) or "none"

@@ -1,0 +1,239 @@
+"""Control-affine plants ``q̇ = b(q) + A(q) u``, batched over a leading dimension B."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+from typing import ClassVar
+
+import torch
+from torch import Tensor
+
+ParamValue = float | Sequence[float] | Tensor
+
+
+class ControlAffinePlant(ABC):
+    """A batched control-affine plant ``q̇ = b(q) + A(q) u`` (SPEC §0.1, eq. 2.1).
+
+    Contract for subclasses:
+
+    * class attributes ``state_names`` (n names), ``control_names`` (m names, ``m ≥ n``),
+      ``defaults`` (parameter name -> nominal value), ``param_ranges`` (name -> (low, high), open
+      interval, used to validate values), ``domain_low`` / ``domain_high`` (n floats, the open box in
+      which the plant is valid; ``±inf`` allowed);
+    * ``b(q)`` -> ``(B, n)`` drift and ``A(q)`` -> ``(B, n, m)`` input matrix for ``q: (B, n)``.
+
+    May override ``f`` (a fused ``b + A u``, for speed), ``solve_input`` (a closed-form
+    ``A⁻(q) r``) and ``param_shape`` (for non-scalar parameters such as matrices).
+
+    Physical parameters live in ``self.params`` as tensors whose leading dimension is either absent
+    (shared by the whole batch) or B (one value per batch element), so that a robustness sweep is
+    one batched simulation. The optional actuator box ``[u_low, u_high]`` is applied by ``clip``;
+    the plant itself never clips inside ``f``.
+    """
+
+    state_names: ClassVar[tuple[str, ...]] = ()
+    control_names: ClassVar[tuple[str, ...]] = ()
+    defaults: ClassVar[dict[str, object]] = {}
+    param_ranges: ClassVar[dict[str, tuple[float, float]]] = {}
+    domain_low: ClassVar[tuple[float, ...]] = ()
+    domain_high: ClassVar[tuple[float, ...]] = ()
+
+    def __init__(
+        self,
+        params: Mapping[str, ParamValue] | None = None,
+        u_low: Sequence[float | None] | None = None,
+        u_high: Sequence[float | None] | None = None,
+        dtype: torch.dtype | str = torch.float64,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        self.dtype = _as_dtype(dtype)
+        self.device = torch.device(device)
+        params = dict(params or {})
+        unknown = sorted(set(params) - set(self.defaults))
+        if unknown:
+            raise ValueError(
+                f"plant.params: unknown parameter(s) {unknown} for {type(self).__name__}; "
+                f"allowed: {sorted(self.defaults)}"
+            )
+        self.params: dict[str, Tensor] = {}
+        for name, default in self.defaults.items():
+            value = params.get(name, default)
+            self.params[name] = self._param_tensor(name, value)
+        self.u_low = self._box(u_low, "u_low", -torch.inf)
+        self.u_high = self._box(u_high, "u_high", torch.inf)
+        if bool((self.u_low >= self.u_high).any()):
+            raise ValueError(
+                f"plant.u_low={self.u_low.tolist()} must be below plant.u_high={self.u_high.tolist()}"
+            )
+        self._domain_low = torch.tensor(self.domain_low, dtype=self.dtype, device=self.device)
+        self._domain_high = torch.tensor(self.domain_high, dtype=self.dtype, device=self.device)
+
+    # ----------------------------------------------------------------- sizes and parameters
+    @property
+    def n(self) -> int:
+        """State dimension."""
+        return len(self.state_names)
+
+    @property
+    def m(self) -> int:
+        """Control dimension."""
+        return len(self.control_names)
+
+    @property
+    def batch_size(self) -> int | None:
+        """B if any parameter is batched, else None (shared by every batch element)."""
+        for name, value in self.params.items():
+            if value.dim() > len(self.param_shape(name)):
+                return int(value.shape[0])
+        return None
+
+    def param_shape(self, name: str) -> tuple[int, ...]:
+        """Shape of one batch element's value of parameter ``name`` (scalars: ``()``)."""
+        return ()
+
+    def _param_tensor(self, name: str, value: ParamValue) -> Tensor:
+        t = torch.as_tensor(value, dtype=self.dtype, device=self.device).clone()
+        shape = self.param_shape(name)
+        if t.shape != shape and t.shape[1:] != shape:
+            raise ValueError(
+                f"plant.params.{name}: shape {tuple(t.shape)} is neither {shape} nor (B, *{shape})"
+            )
+        if not bool(torch.isfinite(t).all()):
+            raise ValueError(f"plant.params.{name}={t.tolist()} must be finite")
+        if name in self.param_ranges:
+            lo, hi = self.param_ranges[name]
+            if bool(((t <= lo) | (t >= hi)).any()):
+                raise ValueError(f"plant.params.{name}={t.tolist()} is outside the allowed range ({lo}, {hi})")
+        return t
+
+    def _box(self, values: Sequence[float | None] | None, key: str, fill: float) -> Tensor:
+        if values is None:
+            return torch.full((self.m,), fill, dtype=self.dtype, device=self.device)
+        values = list(values)
+        if len(values) != self.m:
+            raise ValueError(
+                f"plant.{key}: needs {self.m} values ({', '.join(self.control_names)}), got {len(values)}"
+            )
+        return torch.tensor([fill if x is None else float(x) for x in values], dtype=self.dtype, device=self.device)
+
+    @property
+    def has_box(self) -> bool:
+        """Whether any actuator limit is finite."""
+        return bool(torch.isfinite(self.u_low).any() or torch.isfinite(self.u_high).any())
+
+    def param(self, name: str) -> Tensor:
+        """Parameter ``name`` shaped to broadcast against a ``(B, ...)`` batch: ``(B or 1, *shape)``."""
+        value = self.params[name]
+        shape = self.param_shape(name)
+        return value if value.dim() > len(shape) else value.unsqueeze(0)
+
+    def scalar(self, name: str) -> Tensor:
+        """A scalar parameter as a ``(B or 1, 1)`` column, to broadcast against ``q: (B, n)``."""
+        return self.param(name).reshape(-1, 1)
+
+    def with_params(self, **values: ParamValue) -> ControlAffinePlant:
+        """A copy with some parameters replaced (same class, actuator box, dtype and device)."""
+        merged: dict[str, ParamValue] = dict(self.params)
+        merged.update(values)
+        return type(self)(
+            params=merged,
+            u_low=self.u_low.tolist(),
+            u_high=self.u_high.tolist(),
+            dtype=self.dtype,
+            device=self.device,
+        )
+
+    def stacked(self, per_element: Sequence[Mapping[str, ParamValue]]) -> ControlAffinePlant:
+        """A batched copy: element i carries this plant's parameters updated with ``per_element[i]``."""
+        values: dict[str, ParamValue] = {}
+        for name in self.defaults:
+            base = self.params[name]
+            if base.dim() > len(self.param_shape(name)):
+                raise ValueError(f"stacked: parameter {name} is already batched")
+            items = [torch.as_tensor(d.get(name, base), dtype=self.dtype, device=self.device) for d in per_element]
+            values[name] = torch.stack(items)
+        return self.with_params(**values)
+
+    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | str | None = None) -> ControlAffinePlant:
+        """A copy on another device / dtype."""
+        plant = self.with_params()
+        plant.dtype = _as_dtype(dtype) if dtype is not None else self.dtype
+        plant.device = torch.device(device) if device is not None else self.device
+        plant.params = {k: v.to(plant.device, plant.dtype) for k, v in self.params.items()}
+        plant.u_low = self.u_low.to(plant.device, plant.dtype)
+        plant.u_high = self.u_high.to(plant.device, plant.dtype)
+        plant._domain_low = self._domain_low.to(plant.device, plant.dtype)
+        plant._domain_high = self._domain_high.to(plant.device, plant.dtype)
+        return plant
+
+    # ----------------------------------------------------------------- dynamics
+    @abstractmethod
+    def b(self, q: Tensor) -> Tensor:
+        """Drift ``b(q)``: ``(B, n)`` for ``q: (B, n)``."""
+
+    @abstractmethod
+    def A(self, q: Tensor) -> Tensor:
+        """Input matrix ``A(q)``: ``(B, n, m)`` (or ``(1, n, m)`` if shared) for ``q: (B, n)``."""
+
+    def f(self, q: Tensor, u: Tensor) -> Tensor:
+        """Vector field ``q̇ = b(q) + A(q) u``: ``(B, n)`` for ``q: (B, n)``, ``u: (B, m)``."""
+        return self.b(q) + (self.A(q) @ u.unsqueeze(-1)).squeeze(-1)
+
+    def solve_input(self, q: Tensor, r: Tensor) -> Tensor:
+        """``u = A⁻(q) r``: the exact inverse (m = n) or the least-norm right inverse (m > n).
+
+        ``q, r: (B, n)`` -> ``(B, m)``. A singular ``A`` gives non-finite entries for that element
+        only (never an exception for the whole batch).
+        """
+        a = self.A(q).expand(q.shape[0], -1, -1)
+        if self.m == self.n:
+            u, _ = torch.linalg.solve_ex(a, r.unsqueeze(-1))
+            return u.squeeze(-1)
+        aat = a @ a.transpose(-1, -2)
+        y, _ = torch.linalg.solve_ex(aat, r.unsqueeze(-1))
+        return (a.transpose(-1, -2) @ y).squeeze(-1)
+
+    def inverse(self, q: Tensor, qdot: Tensor) -> Tensor:
+        """Inverse dynamics ``p(q, q̇) = A⁻(q)(q̇ − b(q))`` (SPEC eq. 2.3): ``(B, m)``."""
+        return self.solve_input(q, qdot - self.b(q))
+
+    def clip(self, u: Tensor) -> Tensor:
+        """Clamp ``u: (B, m)`` into the actuator box."""
+        return torch.maximum(torch.minimum(u, self.u_high), self.u_low)
+
+    def in_domain(self, q: Tensor) -> Tensor:
+        """``(B,)`` bool: finite and strictly inside the domain box."""
+        inside = (q > self._domain_low) & (q < self._domain_high)
+        return inside.all(dim=-1) & torch.isfinite(q).all(dim=-1)
+
+    def error_scale(self, q_star: Tensor) -> Tensor:
+        """Denominator of the error in percent ``100 (q − q*)/scale``: ``q*``, or 1 where ``q* = 0``."""
+        scale = q_star.abs()
+        return torch.where(scale > 0, q_star, torch.ones_like(q_star))
+
+    def validate_state(self, q: Tensor, key: str) -> None:
+        """Raise ``ValueError`` naming ``key`` if ``q: (..., n)`` has the wrong length or leaves the domain."""
+        if q.shape[-1] != self.n:
+            raise ValueError(
+                f"{key}: needs {self.n} values ({', '.join(self.state_names)}), got {q.shape[-1]}"
+            )
+        flat = q.reshape(-1, self.n)
+        if not bool(self.in_domain(flat).all()):
+            bounds = ", ".join(
+                f"{s} in ({lo}, {hi})" for s, lo, hi in zip(self.state_names, self.domain_low, self.domain_high)
+            )
+            raise ValueError(f"{key}={q.tolist()} is outside the plant's domain: {bounds}")
+
+    def __repr__(self) -> str:
+        shown = {k: (v.tolist() if v.numel() <= 4 else f"tensor{tuple(v.shape)}") for k, v in self.params.items()}
+        return f"{type(self).__name__}({shown})"
+
+
+def _as_dtype(dtype: torch.dtype | str) -> torch.dtype:
+    if isinstance(dtype, torch.dtype):
+        return dtype
+    allowed = {"float64": torch.float64, "float32": torch.float32, "double": torch.float64, "float": torch.float32}
+    if dtype not in allowed:
+        raise ValueError(f"dtype={dtype!r} is not supported; allowed: {sorted(allowed)}")
+    return allowed[dtype]

@@ -1,0 +1,145 @@
+"""Build plant, model, controller and protocol from a resolved config, validating everything first."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from sdsnet.control.controllers import Controller
+from sdsnet.models.analytic import AnalyticInverse
+from sdsnet.models.base import InverseModel, MixedInverse
+from sdsnet.perturbations.mismatch import Perturbation
+from sdsnet.plants.base import ControlAffinePlant, _as_dtype
+from sdsnet.sim.rollout import Protocol
+
+CASE_KEYS = {"model", "feedback", "perturbed", "gain"}
+CASE_MODELS = ("exact", "network")
+
+
+@dataclass
+class Case:
+    """One episode of an experiment: which model, with or without dynamic feedback, perturbed or not."""
+
+    name: str
+    model: str = "network"
+    feedback: bool = True
+    perturbed: bool = True
+    gain: float | None = None
+
+
+@dataclass
+class Setup:
+    """Everything a rollout needs, built and validated."""
+
+    nominal: ControlAffinePlant
+    plant: ControlAffinePlant
+    network: InverseModel
+    model: InverseModel
+    controller: Controller
+    protocol: Protocol
+    perturbation: Perturbation
+    cases: list[Case]
+    device: torch.device
+    dtype: torch.dtype
+
+
+def resolve_device(name: str) -> torch.device:
+    """``device`` key -> ``torch.device``; a clear error if CUDA is asked for and absent."""
+    try:
+        device = torch.device(name)
+    except (RuntimeError, TypeError) as exc:
+        raise ValueError(f"device={name!r} is not a device; allowed: cpu, cuda, cuda:N") from exc
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device={name!r}: CUDA is not available on this machine; use device=cpu")
+    if device.type not in ("cpu", "cuda"):
+        raise ValueError(f"device={name!r} is not supported; allowed: cpu, cuda, cuda:N")
+    return device
+
+
+def parse_cases(cfg_cases: DictConfig | dict) -> list[Case]:
+    """The experiment's ``cases`` mapping -> ``Case`` list, validating each key."""
+    cases_raw = OmegaConf.to_container(cfg_cases, resolve=True) if isinstance(cfg_cases, DictConfig) else cfg_cases
+    if not isinstance(cases_raw, dict) or not cases_raw:
+        raise ValueError("experiment.cases: needs at least one case, e.g. {name: {model: network, feedback: true}}")
+    cases = []
+    for name, spec in cases_raw.items():
+        spec = dict(spec or {})
+        unknown = sorted(set(spec) - CASE_KEYS)
+        if unknown:
+            raise ValueError(f"experiment.cases.{name}: unknown key(s) {unknown}; allowed: {sorted(CASE_KEYS)}")
+        case = Case(name=str(name), **spec)
+        if case.model not in CASE_MODELS:
+            raise ValueError(f"experiment.cases.{name}.model={case.model!r}; allowed: {list(CASE_MODELS)}")
+        if case.gain is not None and not case.gain >= 0:
+            raise ValueError(f"experiment.cases.{name}.gain={case.gain} must be >= 0")
+        cases.append(case)
+    return cases
+
+
+def build(cfg: DictConfig, network_cfg: DictConfig | None = None, controller_cfg: DictConfig | None = None) -> Setup:
+    """Instantiate and validate everything; nothing is simulated here.
+
+    ``network_cfg`` / ``controller_cfg`` replace ``cfg.network`` / ``cfg.controller`` (evaluation
+    rebuilds them from a checkpoint).
+    """
+    device = resolve_device(str(cfg.device))
+    dtype = _as_dtype(str(cfg.dtype))
+    exp = cfg.experiment
+    nominal: ControlAffinePlant = instantiate(cfg.plant, dtype=dtype, device=device)
+    perturbation: Perturbation = instantiate(cfg.perturbation)
+    perturbation.validate(nominal)
+    cases = parse_cases(exp.cases)
+
+    perturbed = perturbation.plant_params(nominal)
+    plant = nominal.stacked([perturbed if c.perturbed else {} for c in cases])
+
+    network: InverseModel = instantiate(network_cfg or cfg.network, plant=perturbation.model_plant(nominal))
+    network = network.to(device=device, dtype=dtype)
+    models: list[InverseModel] = []
+    choice = []
+    used = sorted({c.model for c in cases})
+    for c in cases:
+        choice.append(used.index(c.model))
+    for kind in used:
+        models.append(AnalyticInverse(plant) if kind == "exact" else network)
+    model = MixedInverse(models, torch.tensor(choice, device=device))
+
+    ctl_cfg = controller_cfg or cfg.controller
+    base_gain = float(ctl_cfg.get("gain", 0.0))
+    gains = [(c.gain if c.gain is not None else base_gain) if c.feedback else 0.0 for c in cases]
+    if base_gain < 0:
+        raise ValueError(f"controller.gain={base_gain} must be >= 0")
+    controller: Controller = instantiate(
+        ctl_cfg,
+        model=model,
+        gain=gains,
+        control_dt=float(cfg.sim.control_dt),
+        u_low=plant.u_low,
+        u_high=plant.u_high,
+    )
+
+    batch = len(cases)
+    q0 = torch.as_tensor(OmegaConf.to_container(exp.q0, resolve=True), dtype=dtype)
+    setpoints = torch.as_tensor(OmegaConf.to_container(exp.setpoints, resolve=True), dtype=dtype)
+    if q0.dim() != 1:
+        raise ValueError(f"experiment.q0={q0.tolist()} must be one state vector of length {nominal.n}")
+    if setpoints.dim() != 2:
+        raise ValueError(f"experiment.setpoints={setpoints.tolist()} must be a list of state vectors, one per phase")
+    nominal.validate_state(q0, "experiment.q0")
+    nominal.validate_state(setpoints, "experiment.setpoints")
+    protocol = Protocol(
+        q0=q0.expand(batch, -1).to(device),
+        setpoints=setpoints.unsqueeze(1).expand(-1, batch, -1).to(device),
+        phase_s=float(exp.phase_s),
+        dt=float(cfg.sim.dt),
+        control_dt=float(cfg.sim.control_dt),
+        integrator=str(cfg.sim.integrator),
+        settle_threshold_pct=float(exp.settle_threshold_pct),
+    )
+    protocol.validate(plant)
+    if float(cfg.sim.measurement_noise) < 0:
+        raise ValueError(f"sim.measurement_noise={cfg.sim.measurement_noise} must be >= 0")
+    return Setup(nominal, plant, network, model, controller, protocol, perturbation, cases, device, dtype)

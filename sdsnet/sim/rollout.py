@@ -1,0 +1,204 @@
+"""One batched closed-loop simulation of B episodes, with online metrics."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+from sdsnet.control.controllers import Controller
+from sdsnet.plants.base import ControlAffinePlant
+from sdsnet.sim.integrators import get_integrator, substeps
+
+
+@dataclass
+class Protocol:
+    """A set-point schedule: B start states, P phases of ``phase_s`` seconds, one set-point per phase.
+
+    ``q0: (B, n)``; ``setpoints: (P, B, n)``. ``dt`` is the integration step, ``control_dt`` the
+    control (zero-order-hold) interval, an integer multiple of ``dt``.
+    """
+
+    q0: Tensor
+    setpoints: Tensor
+    phase_s: float
+    dt: float = 0.01
+    control_dt: float = 0.5
+    integrator: str = "euler"
+    settle_threshold_pct: float = 2.0
+
+    def validate(self, plant: ControlAffinePlant) -> None:
+        """Raise ``ValueError`` naming the key for any value outside its allowed range."""
+        self.substeps = substeps(self.dt, self.control_dt)
+        get_integrator(self.integrator)
+        if not self.phase_s > 0:
+            raise ValueError(f"experiment.phase_s={self.phase_s} must be > 0")
+        ratio = self.phase_s / self.control_dt
+        if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
+            raise ValueError(
+                f"experiment.phase_s={self.phase_s} must be an integer multiple of sim.control_dt={self.control_dt}"
+            )
+        if not self.settle_threshold_pct > 0:
+            raise ValueError(f"experiment.settle_threshold_pct={self.settle_threshold_pct} must be > 0")
+        if self.q0.dim() != 2:
+            raise ValueError(f"experiment.q0: expected (B, n), got shape {tuple(self.q0.shape)}")
+        if self.setpoints.dim() != 3 or self.setpoints.shape[1] != self.q0.shape[0]:
+            raise ValueError(
+                f"experiment.setpoints: expected (P, B={self.q0.shape[0]}, n), got shape {tuple(self.setpoints.shape)}"
+            )
+        plant.validate_state(self.q0, "experiment.q0")
+        plant.validate_state(self.setpoints, "experiment.setpoints")
+
+    @property
+    def steps_per_phase(self) -> int:
+        """Control intervals per phase."""
+        return round(self.phase_s / self.control_dt)
+
+
+@dataclass
+class RolloutResult:
+    """What a rollout returns. Per-element metrics are NaN for diverged elements.
+
+    * ``phase_end_error_pct: (P, B, n)`` error in % at the end of each phase;
+    * ``settle_time_s: (P, B, n)`` time from the phase start after which |error| stays below the
+      threshold (NaN: not settled by the phase end);
+    * ``rms_error_pct: (B, n)`` RMS of the error in % over all control instants;
+    * ``diverged: (B,)`` bool, ``diverged_at_s: (B,)`` (NaN if not diverged);
+    * with ``record=True``: ``t: (K+1,)``, ``q: (K+1, B, n)``, ``q_star: (K+1, B, n)``,
+      ``error_pct: (K+1, B, n)``, ``u: (K, B, m)`` at the control instants (K control intervals).
+    """
+
+    phase_end_error_pct: Tensor
+    settle_time_s: Tensor
+    rms_error_pct: Tensor
+    diverged: Tensor
+    diverged_at_s: Tensor
+    env_steps: int
+    wall_s: float
+    t: Tensor | None = None
+    q: Tensor | None = None
+    q_star: Tensor | None = None
+    error_pct: Tensor | None = None
+    u: Tensor | None = None
+    extras: dict = field(default_factory=dict)
+
+    @property
+    def env_steps_per_s(self) -> float:
+        """Integration steps of single plants per wall-clock second."""
+        return self.env_steps / max(self.wall_s, 1e-12)
+
+
+def rollout(
+    plant: ControlAffinePlant,
+    controller: Controller,
+    protocol: Protocol,
+    record: bool = True,
+    measurement_noise: float = 0.0,
+    generator: torch.Generator | None = None,
+) -> RolloutResult:
+    """Simulate B closed-loop episodes at once: measure → control → hold u for ``control_dt``.
+
+    The true ``plant`` is integrated with ``protocol.integrator`` at ``protocol.dt``; the controller
+    sees the state (plus optional Gaussian sensor noise of std ``measurement_noise``, drawn from
+    ``generator``) at the control instants. An element whose state leaves the plant's domain, turns
+    non-finite, or is given a non-finite control is marked diverged at that instant and frozen at its
+    last valid state; the others go on. Memory is O(B) with ``record=False``.
+    """
+    protocol.validate(plant)
+    if measurement_noise < 0:
+        raise ValueError(f"sim.measurement_noise={measurement_noise} must be >= 0")
+    step = get_integrator(protocol.integrator)
+    n_sub = protocol.substeps
+    dt, dtc = protocol.dt, protocol.control_dt
+    q = protocol.q0.to(plant.device, plant.dtype).clone()
+    setpoints = protocol.setpoints.to(plant.device, plant.dtype)
+    n_phases, batch, n = setpoints.shape
+    per_phase = protocol.steps_per_phase
+    threshold = protocol.settle_threshold_pct
+
+    active = torch.ones(batch, dtype=torch.bool, device=q.device)
+    diverged_at = torch.full((batch,), math.nan, dtype=q.dtype, device=q.device)
+    phase_end = torch.empty(n_phases, batch, n, dtype=q.dtype, device=q.device)
+    settle = torch.empty(n_phases, batch, n, dtype=q.dtype, device=q.device)
+    sq_sum = torch.zeros(batch, n, dtype=q.dtype, device=q.device)
+    samples = 0
+    rec_t, rec_q, rec_qs, rec_e, rec_u = [], [], [], [], []
+    u_prev = torch.zeros(batch, plant.m, dtype=q.dtype, device=q.device)
+
+    controller.reset(q)
+    start = time.perf_counter()
+    k = 0
+    for p in range(n_phases):
+        q_star = setpoints[p]
+        scale = plant.error_scale(q_star)
+        last_above = torch.full((batch, n), -1, dtype=torch.long, device=q.device)
+        for j in range(per_phase + 1):
+            err = 100.0 * (q - q_star) / scale
+            last_above = torch.where(err.abs() >= threshold, j, last_above)
+            if j == per_phase:  # phase end: measured against this phase's set-point
+                phase_end[p] = err
+                break
+            sq_sum += err.square()
+            samples += 1
+            if record:
+                rec_t.append(k * dtc)
+                rec_q.append(q.clone())
+                rec_qs.append(q_star.clone())
+                rec_e.append(err)
+            measured = q
+            if measurement_noise > 0:
+                noise = torch.randn(q.shape, generator=generator, dtype=q.dtype, device="cpu").to(q.device)
+                measured = q + measurement_noise * noise
+            qdot = plant.f(q, u_prev) if controller.needs_velocity else None
+            u = controller.act(measured, q_star, qdot=qdot, active=active)
+            bad_u = ~torch.isfinite(u).all(dim=-1) & active
+            u = torch.where(active.unsqueeze(-1) & ~bad_u.unsqueeze(-1), plant.clip(u), torch.zeros_like(u))
+            q_new = q
+            for _ in range(n_sub):
+                q_new = step(plant.f, q_new, u, dt)
+            bad = (bad_u | ~plant.in_domain(q_new)) & active
+            if bool(bad.any()):
+                diverged_at = torch.where(bad, torch.full_like(diverged_at, (k + 1) * dtc), diverged_at)
+                active = active & ~bad
+            q = torch.where(active.unsqueeze(-1), q_new, q)
+            u_prev = u
+            if record:
+                rec_u.append(u.clone())
+            k += 1
+        settle[p] = torch.where(
+            last_above >= per_phase, torch.full_like(settle[p], math.nan), (last_above + 1).to(q.dtype) * dtc
+        )
+    # the final state, against the last set-point
+    err = 100.0 * (q - setpoints[-1]) / plant.error_scale(setpoints[-1])
+    sq_sum += err.square()
+    samples += 1
+    if record:
+        rec_t.append(k * dtc)
+        rec_q.append(q.clone())
+        rec_qs.append(setpoints[-1].clone())
+        rec_e.append(err)
+    if q.device.type == "cuda":
+        torch.cuda.synchronize(q.device)
+    wall = time.perf_counter() - start
+
+    dead = (~active).unsqueeze(-1)
+    nan = torch.tensor(math.nan, dtype=q.dtype, device=q.device)
+    result = RolloutResult(
+        phase_end_error_pct=torch.where(dead.unsqueeze(0), nan, phase_end),
+        settle_time_s=torch.where(dead.unsqueeze(0), nan, settle),
+        rms_error_pct=torch.where(dead, nan, (sq_sum / samples).sqrt()),
+        diverged=~active,
+        diverged_at_s=diverged_at,
+        env_steps=batch * k * n_sub,
+        wall_s=wall,
+    )
+    if record:
+        result.t = torch.tensor(rec_t, dtype=q.dtype)
+        result.q = torch.stack(rec_q)
+        result.q_star = torch.stack(rec_qs)
+        result.error_pct = torch.stack(rec_e)
+        result.u = torch.stack(rec_u)
+    return result
