@@ -180,6 +180,19 @@ class ControlAffinePlant(ABC):
         """Vector field ``q̇ = b(q) + A(q) u``: ``(B, n)`` for ``q: (B, n)``, ``u: (B, m)``."""
         return self.b(q) + (self.A(q) @ u.unsqueeze(-1)).squeeze(-1)
 
+    def advance(self, q: Tensor, u: Tensor, dt: float, steps: int, method: str = "euler") -> Tensor:
+        """Integrate ``steps`` fixed steps of ``method`` from ``q: (B, n)`` with ``u: (B, m)`` held.
+
+        The generic version loops the integrator over ``f``; a plant may override it with a fused
+        version of the same arithmetic (it must agree with the generic one to rounding).
+        """
+        from sdsnet.sim.integrators import get_integrator  # plants <- sim would be a cycle at import
+
+        step = get_integrator(method)
+        for _ in range(steps):
+            q = step(self.f, q, u, dt)
+        return q
+
     def solve_input(self, q: Tensor, r: Tensor) -> Tensor:
         """``u = A⁻(q) r``: the exact inverse (m = n) or the least-norm right inverse (m > n).
 

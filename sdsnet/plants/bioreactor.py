@@ -55,6 +55,33 @@ class Bioreactor(ControlAffinePlant):
         s = self.param("S").reshape(-1)
         return torch.stack((g - c1 * flow, g * k - c2 * flow + s * u[..., 1]), dim=-1)
 
+    def advance(self, q: Tensor, u: Tensor, dt: float, steps: int, method: str = "euler") -> Tensor:
+        """Fused explicit Euler over one control interval (the hot loop of every bioreactor run).
+
+        Same arithmetic as ``euler_step(f)``, rearranged so that each substep is 11 elementwise ops
+        on contiguous ``(B,)`` columns: with ``a = 1 − dt(u + v)`` held over the interval,
+        ``c1 ← a c1 + dt G``, ``c2 ← a c2 + dt S v + dt (1 + β) G/(1 + β − c2)``. Other methods
+        use the generic loop.
+        """
+        if method != "euler":
+            return super().advance(q, u, dt, steps, method)
+        c1 = q[..., 0].contiguous()
+        c2 = q[..., 1].contiguous()
+        inv_gamma = 1.0 / self.param("gamma").reshape(-1)
+        bp1 = 1.0 + self.param("beta").reshape(-1)
+        a = 1.0 - dt * (u[..., 0] + u[..., 1])
+        dsv = dt * self.param("S").reshape(-1) * u[..., 1]
+        dbp1 = dt * bp1
+        for _ in range(steps):
+            g = torch.exp(c2 * inv_gamma)
+            g *= c1
+            g *= 1.0 - c2  # G = c1 (1 − c2) e^{c2/γ}
+            c2_next = torch.addcmul(dsv, c2, a)
+            c2_next.addcmul_(g / (bp1 - c2), dbp1)
+            c1 = torch.add(c1 * a, g, alpha=dt)
+            c2 = c2_next
+        return torch.stack((c1, c2), dim=-1)
+
     def solve_input(self, q: Tensor, r: Tensor) -> Tensor:
         """Closed form of ``A⁻¹ r``: ``v = (r2 − (c2/c1) r1)/S``, ``u = −r1/c1 − v``."""
         c1, c2 = q[..., 0], q[..., 1]

@@ -110,7 +110,6 @@ def rollout(
     protocol.validate(plant)
     if measurement_noise < 0:
         raise ValueError(f"sim.measurement_noise={measurement_noise} must be >= 0")
-    step = get_integrator(protocol.integrator)
     n_sub = protocol.substeps
     dt, dtc = protocol.dt, protocol.control_dt
     q = protocol.q0.to(plant.device, plant.dtype).clone()
@@ -156,9 +155,7 @@ def rollout(
             u = controller.act(measured, q_star, qdot=qdot, active=active)
             bad_u = ~torch.isfinite(u).all(dim=-1) & active
             u = torch.where(active.unsqueeze(-1) & ~bad_u.unsqueeze(-1), plant.clip(u), torch.zeros_like(u))
-            q_new = q
-            for _ in range(n_sub):
-                q_new = step(plant.f, q_new, u, dt)
+            q_new = plant.advance(q, u, dt, n_sub, protocol.integrator)
             bad = (bad_u | ~plant.in_domain(q_new)) & active
             if bool(bad.any()):
                 diverged_at = torch.where(bad, torch.full_like(diverged_at, (k + 1) * dtc), diverged_at)
