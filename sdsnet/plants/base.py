@@ -63,9 +63,7 @@ class ControlAffinePlant(ABC):
         self.u_low = self._box(u_low, "u_low", -torch.inf)
         self.u_high = self._box(u_high, "u_high", torch.inf)
         if bool((self.u_low >= self.u_high).any()):
-            raise ValueError(
-                f"plant.u_low={self.u_low.tolist()} must be below plant.u_high={self.u_high.tolist()}"
-            )
+            raise ValueError(f"plant.u_low={self.u_low.tolist()} must be below plant.u_high={self.u_high.tolist()}")
         self._domain_low = torch.tensor(self.domain_low, dtype=self.dtype, device=self.device)
         self._domain_high = torch.tensor(self.domain_high, dtype=self.dtype, device=self.device)
 
@@ -96,9 +94,7 @@ class ControlAffinePlant(ABC):
         t = torch.as_tensor(value, dtype=self.dtype, device=self.device).clone()
         shape = self.param_shape(name)
         if t.shape != shape and t.shape[1:] != shape:
-            raise ValueError(
-                f"plant.params.{name}: shape {tuple(t.shape)} is neither {shape} nor (B, *{shape})"
-            )
+            raise ValueError(f"plant.params.{name}: shape {tuple(t.shape)} is neither {shape} nor (B, *{shape})")
         if not bool(torch.isfinite(t).all()):
             raise ValueError(f"plant.params.{name}={t.tolist()} must be finite")
         if name in self.param_ranges:
@@ -112,9 +108,7 @@ class ControlAffinePlant(ABC):
             return torch.full((self.m,), fill, dtype=self.dtype, device=self.device)
         values = list(values)
         if len(values) != self.m:
-            raise ValueError(
-                f"plant.{key}: needs {self.m} values ({', '.join(self.control_names)}), got {len(values)}"
-            )
+            raise ValueError(f"plant.{key}: needs {self.m} values ({', '.join(self.control_names)}), got {len(values)}")
         return torch.tensor([fill if x is None else float(x) for x in values], dtype=self.dtype, device=self.device)
 
     @property
@@ -155,7 +149,9 @@ class ControlAffinePlant(ABC):
             values[name] = torch.stack(items)
         return self.with_params(**values)
 
-    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | str | None = None) -> ControlAffinePlant:
+    def to(
+        self, device: torch.device | str | None = None, dtype: torch.dtype | str | None = None
+    ) -> ControlAffinePlant:
         """A copy on another device / dtype."""
         plant = self.with_params()
         plant.dtype = _as_dtype(dtype) if dtype is not None else self.dtype
@@ -228,9 +224,7 @@ class ControlAffinePlant(ABC):
     def validate_state(self, q: Tensor, key: str) -> None:
         """Raise ``ValueError`` naming ``key`` if ``q: (..., n)`` has the wrong length or leaves the domain."""
         if q.shape[-1] != self.n:
-            raise ValueError(
-                f"{key}: needs {self.n} values ({', '.join(self.state_names)}), got {q.shape[-1]}"
-            )
+            raise ValueError(f"{key}: needs {self.n} values ({', '.join(self.state_names)}), got {q.shape[-1]}")
         flat = q.reshape(-1, self.n)
         if not bool(self.in_domain(flat).all()):
             bounds = ", ".join(

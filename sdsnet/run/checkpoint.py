@@ -50,7 +50,8 @@ def load_checkpoint(path: Path | str) -> dict:
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several types for truncated / foreign files
-        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        text = str(exc).strip()
+        reason = text.splitlines()[0].split(". ")[0] if text else type(exc).__name__
         raise CheckpointError(
             f"checkpoint {path} cannot be read (truncated, corrupted or not a torch file): {reason}"
         ) from exc

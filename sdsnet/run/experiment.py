@@ -97,8 +97,13 @@ def train(cfg: DictConfig, out_dir: Path | str) -> dict:
     """
     out_dir = Path(out_dir)
     setup = build(cfg)
-    log.info("sdsnet %s | %s | plant %s | %s", sdsnet.__version__, cfg.experiment.name, setup.nominal,
-             setup.perturbation.describe())
+    log.info(
+        "sdsnet %s | %s | plant %s | %s",
+        sdsnet.__version__,
+        cfg.experiment.name,
+        setup.nominal,
+        setup.perturbation.describe(),
+    )
     result = _simulate(cfg, setup)
     metrics = _write_outputs(cfg, setup, result, out_dir, {})
     log.info("\n%s", format_table(metrics["runs"], setup.plant.state_names))
@@ -113,6 +118,8 @@ def evaluate(cfg: DictConfig, out_dir: Path | str) -> dict:
     controller's config come from the checkpoint (episodes start with w = 0).
     """
     out_dir = Path(out_dir)
+    if OmegaConf.is_missing(cfg, "checkpoint") or not cfg.checkpoint:
+        raise CheckpointError("checkpoint=PATH is required (a checkpoint.pt written by scripts/train.py)")
     ckpt = load_checkpoint(cfg.checkpoint)
     saved = ckpt["config"]
     if not isinstance(saved, dict) or "network" not in saved or "controller" not in saved or "plant" not in saved:
