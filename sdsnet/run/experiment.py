@@ -7,6 +7,7 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 import torch
+from hydra.utils import get_method
 from omegaconf import DictConfig, OmegaConf
 
 import sdsnet
@@ -90,7 +91,23 @@ def _write_outputs(cfg: DictConfig, setup: Setup, result: RolloutResult, out_dir
 
 
 def train(cfg: DictConfig, out_dir: Path | str) -> dict:
-    """Run the configured experiment (build → batched rollout → outputs); returns the metrics dict.
+    """Run the configured experiment; returns its metrics dict.
+
+    ``experiment.runner`` names the function that runs it (``runner(cfg, out_dir) -> metrics``);
+    without one, the tracking experiment below runs (build → batched rollout → outputs).
+    """
+    runner = cfg.experiment.get("runner")
+    if runner:
+        try:
+            fn = get_method(str(runner))
+        except Exception as exc:
+            raise ValueError(f"experiment.runner={runner!r} cannot be imported: {exc}") from exc
+        return fn(cfg, Path(out_dir))
+    return run_tracking(cfg, out_dir)
+
+
+def run_tracking(cfg: DictConfig, out_dir: Path | str) -> dict:
+    """The tracking experiment (Fig. 3 protocol): one batched rollout over the experiment's cases.
 
     Everything is validated before the simulation starts; the checkpoint is written only after
     the run succeeded.
