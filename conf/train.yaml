@@ -8,6 +8,7 @@ defaults:
   - experiment: fig3
 
 seed: 0
+resume: null      # PATH of a checkpoint.pt: continue an online-learning run
 device: cpu        # cpu | cuda | cuda:N
 dtype: float64     # float64 | float32
 

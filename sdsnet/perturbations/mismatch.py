@@ -36,7 +36,22 @@ class Perturbation:
 
 
 class NoPerturbation(Perturbation):
-    """Model and plant are the same."""
+    """Model and plant are the same.
+
+    Accepts the keys of ``ParameterMismatch`` so that ``perturbation=none`` can be combined with an
+    experiment that configures a mismatch (``experiment=fig3 perturbation=none`` runs Fig. 3 with
+    an exact model); the values are ignored, and ``describe`` says so.
+    """
+
+    def __init__(self, **ignored: object) -> None:
+        allowed = {"model_params", "model_scale", "plant_params", "plant_scale"}
+        unknown = sorted(set(ignored) - allowed)
+        if unknown:
+            raise ValueError(f"perturbation: unknown key(s) {unknown} for none; allowed: {sorted(allowed)}")
+        self.ignored = {k: v for k, v in ignored.items() if v}
+
+    def describe(self) -> str:
+        return "none" + (f" (ignoring {sorted(self.ignored)})" if self.ignored else "")
 
 
 class ParameterMismatch(Perturbation):

@@ -118,5 +118,13 @@ class Bioreactor(ControlAffinePlant):
         return torch.stack((c1, c2), dim=-1)
 
     def jacobian(self, q: Tensor, u: Tensor) -> Tensor:
-        """``∂f/∂q`` at ``q: (B, 2)``, ``u: (B, 2)`` by autograd: ``(B, 2, 2)``."""
-        return torch.func.vmap(torch.func.jacrev(lambda x, w: self.f(x[None], w[None])[0]))(q, u)
+        """``∂f/∂q`` at ``q: (B, 2)``, ``u: (B, 2)`` by autograd: ``(B, 2, 2)``.
+
+        Rows are independent (each element with its own parameters), so one backward pass per
+        state component gives the whole batch.
+        """
+        with torch.enable_grad():
+            x = q.detach().clone().requires_grad_(True)
+            out = self.f(x, u.detach())
+            rows = [torch.autograd.grad(out[:, i].sum(), x, retain_graph=i + 1 < self.n)[0] for i in range(self.n)]
+        return torch.stack(rows, dim=1)

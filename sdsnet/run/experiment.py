@@ -15,7 +15,7 @@ from sdsnet.run.checkpoint import CheckpointError, load_checkpoint, save_checkpo
 from sdsnet.run.figures import tracking_figure
 from sdsnet.run.logger import RunLogger
 from sdsnet.run.metrics import case_metrics, format_table, write_json
-from sdsnet.run.setup import Setup, build
+from sdsnet.run.setup import Setup, build, is_learned
 from sdsnet.sim.rollout import RolloutResult, rollout
 
 log = logging.getLogger("sdsnet")
@@ -97,6 +97,11 @@ def train(cfg: DictConfig, out_dir: Path | str) -> dict:
     without one, the tracking experiment below runs (build → batched rollout → outputs).
     """
     runner = cfg.experiment.get("runner")
+    if cfg.get("resume"):  # the checkpoint's experiment decides what continues
+        saved = load_checkpoint(cfg.resume)["config"]
+        runner = saved.get("experiment", {}).get("runner")
+        if not runner:
+            raise CheckpointError(f"resume={cfg.resume}: the checkpoint is not from an online-learning run")
     if runner:
         try:
             fn = get_method(str(runner))
@@ -148,7 +153,8 @@ def evaluate(cfg: DictConfig, out_dir: Path | str) -> dict:
         )
     net_cfg = OmegaConf.create(saved["network"])
     ctl_cfg = OmegaConf.create(saved["controller"])
-    setup = build(cfg, network_cfg=net_cfg, controller_cfg=ctl_cfg)
+    region = ckpt.get("network_region") if is_learned(net_cfg) else None
+    setup = build(cfg, network_cfg=net_cfg, controller_cfg=ctl_cfg, region=region)
     try:
         setup.network.load_state_dict({k: v.to(setup.device) for k, v in ckpt["model_state"].items()})
     except (RuntimeError, KeyError) as exc:

@@ -5,17 +5,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from hydra.utils import instantiate
+from hydra.errors import InstantiationException
+from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from sdsnet.control.controllers import Controller
 from sdsnet.models.analytic import AnalyticInverse
-from sdsnet.models.base import InverseModel, MixedInverse
-from sdsnet.perturbations.mismatch import Perturbation
+from sdsnet.models.base import InverseModel, LearnedInverse, MixedInverse
+from sdsnet.perturbations.mismatch import ParameterMismatch, Perturbation
 from sdsnet.plants.base import ControlAffinePlant, _as_dtype
 from sdsnet.sim.rollout import Protocol
 
-CASE_KEYS = {"model", "feedback", "perturbed", "gain"}
+CASE_KEYS = {"model", "feedback", "perturbed", "gain", "plant_params", "plant_scale"}
 CASE_MODELS = ("exact", "network")
 
 
@@ -28,6 +29,8 @@ class Case:
     feedback: bool = True
     perturbed: bool = True
     gain: float | None = None
+    plant_params: dict | None = None
+    plant_scale: dict | None = None
 
 
 @dataclass
@@ -44,6 +47,23 @@ class Setup:
     cases: list[Case]
     device: torch.device
     dtype: torch.dtype
+
+
+def instantiate_checked(node: DictConfig, key: str, **kwargs: object) -> object:
+    """``hydra.utils.instantiate`` that lets a constructor's ``ValueError`` through as a ``ValueError``.
+
+    Hydra wraps constructor errors in ``InstantiationException``; the message we want the user to
+    see (key, value, allowed range) is the original one.
+    """
+    try:
+        return instantiate(node, **kwargs)
+    except InstantiationException as exc:
+        cause = exc.__cause__
+        while isinstance(cause, InstantiationException) and cause.__cause__ is not None:
+            cause = cause.__cause__
+        if isinstance(cause, (ValueError, TypeError)):
+            raise ValueError(f"{key}: {cause}") if isinstance(cause, TypeError) else cause from exc
+        raise
 
 
 def resolve_device(name: str) -> torch.device:
@@ -75,28 +95,75 @@ def parse_cases(cfg_cases: DictConfig | dict) -> list[Case]:
             raise ValueError(f"experiment.cases.{name}.model={case.model!r}; allowed: {list(CASE_MODELS)}")
         if case.gain is not None and not case.gain >= 0:
             raise ValueError(f"experiment.cases.{name}.gain={case.gain} must be >= 0")
+        for key in ("plant_params", "plant_scale"):
+            if getattr(case, key) is not None and not isinstance(getattr(case, key), dict):
+                raise ValueError(f"experiment.cases.{name}.{key} must be a mapping parameter -> value")
         cases.append(case)
     return cases
 
 
-def build(cfg: DictConfig, network_cfg: DictConfig | None = None, controller_cfg: DictConfig | None = None) -> Setup:
+def case_plant_params(case: Case, nominal: ControlAffinePlant, perturbation: Perturbation, key: str) -> dict:
+    """The true-plant parameter overrides of one case: the perturbation's (if ``perturbed``), then the case's own."""
+    values: dict = dict(perturbation.plant_params(nominal)) if case.perturbed else {}
+    case_mismatch = ParameterMismatch(plant_params=case.plant_params, plant_scale=case.plant_scale)
+    try:
+        case_mismatch.validate(nominal)
+    except ValueError as exc:
+        raise ValueError(f"{key}: {exc}") from exc
+    values.update(case_mismatch.plant_params(nominal))
+    return values
+
+
+def is_learned(network_cfg: DictConfig) -> bool:
+    """Whether the network config builds a ``LearnedInverse`` (it then needs sizes and a region)."""
+    try:
+        cls = get_class(str(network_cfg._target_))
+    except Exception as exc:
+        raise ValueError(f"network._target_={network_cfg.get('_target_')!r} cannot be imported: {exc}") from exc
+    return isinstance(cls, type) and issubclass(cls, LearnedInverse)
+
+
+def make_network(
+    network_cfg: DictConfig,
+    nominal: ControlAffinePlant,
+    perturbation: Perturbation,
+    region: tuple[list[float], list[float]] | None,
+) -> InverseModel:
+    """Instantiate the network: the analytic inverse of the (perturbed) model plant, or a learned
+    network of the plant's sizes over the operating ``region`` (``(low, high)``)."""
+    if is_learned(network_cfg):
+        if region is None:
+            raise ValueError("a learned network needs an operating region (experiment.train.region_low/high)")
+        return instantiate_checked(
+            network_cfg, "network", n=nominal.n, m=nominal.m, region_low=list(region[0]), region_high=list(region[1])
+        )
+    return instantiate_checked(network_cfg, "network", plant=perturbation.model_plant(nominal))
+
+
+def build(
+    cfg: DictConfig,
+    network_cfg: DictConfig | None = None,
+    controller_cfg: DictConfig | None = None,
+    network: InverseModel | None = None,
+    region: tuple[list[float], list[float]] | None = None,
+) -> Setup:
     """Instantiate and validate everything; nothing is simulated here.
 
     ``network_cfg`` / ``controller_cfg`` replace ``cfg.network`` / ``cfg.controller`` (evaluation
-    rebuilds them from a checkpoint).
+    rebuilds them from a checkpoint); ``network`` uses an existing module instead (online
+    learning evaluates the network it trains); ``region`` is a learned network's operating region.
     """
     device = resolve_device(str(cfg.device))
     dtype = _as_dtype(str(cfg.dtype))
     exp = cfg.experiment
-    nominal: ControlAffinePlant = instantiate(cfg.plant, dtype=dtype, device=device)
-    perturbation: Perturbation = instantiate(cfg.perturbation)
+    nominal: ControlAffinePlant = instantiate_checked(cfg.plant, "plant", dtype=dtype, device=device)
+    perturbation: Perturbation = instantiate_checked(cfg.perturbation, "perturbation")
     perturbation.validate(nominal)
     cases = parse_cases(exp.cases)
 
-    perturbed = perturbation.plant_params(nominal)
-    plant = nominal.stacked([perturbed if c.perturbed else {} for c in cases])
-
-    network: InverseModel = instantiate(network_cfg or cfg.network, plant=perturbation.model_plant(nominal))
+    plant = nominal.stacked([case_plant_params(c, nominal, perturbation, f"experiment.cases.{c.name}") for c in cases])
+    if network is None:
+        network = make_network(network_cfg or cfg.network, nominal, perturbation, region)
     network = network.to(device=device, dtype=dtype)
     models: list[InverseModel] = []
     choice = []
@@ -112,8 +179,9 @@ def build(cfg: DictConfig, network_cfg: DictConfig | None = None, controller_cfg
     gains = [(c.gain if c.gain is not None else base_gain) if c.feedback else 0.0 for c in cases]
     if base_gain < 0:
         raise ValueError(f"controller.gain={base_gain} must be >= 0")
-    controller: Controller = instantiate(
+    controller: Controller = instantiate_checked(
         ctl_cfg,
+        "controller",
         model=model,
         gain=gains,
         control_dt=float(cfg.sim.control_dt),

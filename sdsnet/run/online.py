@@ -1,0 +1,385 @@
+"""Learning while controlling (SPEC §2.6): a network learns the inverse dynamics online from
+SDS-controlled action–response pairs, then is evaluated on the Fig. 3 protocol."""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torch import Tensor
+from tqdm import tqdm
+
+from sdsnet.analysis.sp import sp_lambda_min
+from sdsnet.control.controllers import Controller
+from sdsnet.models.analytic import AnalyticInverse
+from sdsnet.models.base import LearnedInverse
+from sdsnet.perturbations.mismatch import Perturbation
+from sdsnet.plants.base import ControlAffinePlant, _as_dtype
+from sdsnet.run.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from sdsnet.run.figures import tracking_figure
+from sdsnet.run.logger import RunLogger
+from sdsnet.run.metrics import case_metrics, format_table, write_json
+from sdsnet.run.setup import build, instantiate_checked, is_learned, make_network, resolve_device
+from sdsnet.sim.integrators import substeps
+from sdsnet.sim.rollout import RolloutResult, rollout
+
+log = logging.getLogger("sdsnet")
+
+PAIR_STATES = ("start", "midpoint", "end")
+
+
+@dataclass
+class TrainSettings:
+    """``experiment.train``: the online-learning budget and how episodes are drawn (validated)."""
+
+    episodes: int
+    batch: int
+    episode_s: float
+    region_low: list[float]
+    region_high: list[float]
+    setpoint_low: list[float]
+    setpoint_high: list[float]
+    start_low: list[float]
+    start_high: list[float]
+    babble_episodes: int = 1
+    babble_u_low: list[float] = field(default_factory=list)
+    babble_u_high: list[float] = field(default_factory=list)
+    babble_hold_steps: int = 4
+    exploration_noise: float = 0.0
+    pair_state: str = "start"
+    eval_every: int = 5
+    checkpoint_every: int = 5
+    grid_points: int = 9
+    progress: bool = True
+
+    @classmethod
+    def from_cfg(cls, cfg: DictConfig, plant: ControlAffinePlant) -> TrainSettings:
+        raw = OmegaConf.to_container(cfg, resolve=True)
+        unknown = sorted(set(raw) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ValueError(f"experiment.train: unknown key(s) {unknown}; allowed: {sorted(cls.__dataclass_fields__)}")
+        s = cls(**raw)
+        for key in ("episodes", "batch", "babble_hold_steps", "grid_points"):
+            if int(getattr(s, key)) < 1:
+                raise ValueError(f"experiment.train.{key}={getattr(s, key)} must be an integer >= 1")
+        for key in ("babble_episodes", "eval_every", "checkpoint_every"):
+            if int(getattr(s, key)) < 0:
+                raise ValueError(f"experiment.train.{key}={getattr(s, key)} must be an integer >= 0")
+        if not s.episode_s > 0:
+            raise ValueError(f"experiment.train.episode_s={s.episode_s} must be > 0")
+        if not s.exploration_noise >= 0:
+            raise ValueError(f"experiment.train.exploration_noise={s.exploration_noise} must be >= 0")
+        if s.pair_state not in PAIR_STATES:
+            raise ValueError(f"experiment.train.pair_state={s.pair_state!r}; allowed: {list(PAIR_STATES)}")
+        for lo_key, hi_key in (
+            ("region_low", "region_high"),
+            ("setpoint_low", "setpoint_high"),
+            ("start_low", "start_high"),
+        ):
+            lo = torch.tensor(getattr(s, lo_key), dtype=torch.float64)
+            hi = torch.tensor(getattr(s, hi_key), dtype=torch.float64)
+            plant.validate_state(lo, f"experiment.train.{lo_key}")
+            plant.validate_state(hi, f"experiment.train.{hi_key}")
+            if not bool((lo <= hi).all()):
+                raise ValueError(f"experiment.train.{lo_key}={lo.tolist()} must be <= {hi_key}={hi.tolist()}")
+        if s.babble_episodes > 0:
+            for key in ("babble_u_low", "babble_u_high"):
+                if len(getattr(s, key)) != plant.m:
+                    raise ValueError(
+                        f"experiment.train.{key}={getattr(s, key)}: needs {plant.m} values "
+                        f"({', '.join(plant.control_names)})"
+                    )
+        return s
+
+
+def _uniform(gen: torch.Generator, low: list[float], high: list[float], batch: int, like: Tensor) -> Tensor:
+    lo = torch.tensor(low, dtype=torch.float64)
+    hi = torch.tensor(high, dtype=torch.float64)
+    r = torch.rand(batch, lo.shape[0], generator=gen, dtype=torch.float64)
+    return (lo + r * (hi - lo)).to(like.device, like.dtype)
+
+
+class Probe:
+    """A fixed grid over the operating region to measure the network against the analytic inverse.
+
+    ``q`` spans ``grid_points`` per dimension of the region; ``qdot`` takes, at each grid point,
+    the desired velocities towards a few set-points of the set-point box (the velocities SDS asks
+    the model for). Reports the relative RMS error ``‖p − p_true‖ / ‖p_true‖`` and the smallest
+    eigenvalue of ``D + Dᵀ`` over the grid.
+    """
+
+    def __init__(self, plant: ControlAffinePlant, s: TrainSettings, field_gain: Tensor) -> None:
+        axes = [
+            torch.linspace(lo, hi, s.grid_points, dtype=plant.dtype, device=plant.device)
+            for lo, hi in zip(s.region_low, s.region_high)
+        ]
+        grid = torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, plant.n)
+        corners = (
+            torch.stack(
+                torch.meshgrid(
+                    *[torch.tensor([lo, hi], dtype=plant.dtype) for lo, hi in zip(s.setpoint_low, s.setpoint_high)],
+                    indexing="ij",
+                ),
+                dim=-1,
+            )
+            .reshape(-1, plant.n)
+            .to(plant.device)
+        )
+        targets = torch.cat((corners, 0.5 * (corners.min(0).values + corners.max(0).values).unsqueeze(0)))
+        self.q = grid.repeat_interleave(targets.shape[0], dim=0)
+        self.qdot = field_gain.to(plant.device, plant.dtype) * (targets.repeat(grid.shape[0], 1) - self.q)
+        self.plant = plant
+        self.oracle = AnalyticInverse(plant)
+        with torch.no_grad():
+            self.u_true = self.oracle(self.q, self.qdot)
+
+    def measure(self, network: LearnedInverse) -> dict[str, float]:
+        with torch.no_grad():
+            u = network(self.q, self.qdot)
+            err = float((u - self.u_true).square().sum(-1).mean().sqrt() / self.u_true.square().sum(-1).mean().sqrt())
+            coverage = float(network.coverage(self.q).mean())
+        lam = float(sp_lambda_min(network, self.plant, self.q, self.qdot).min())
+        return {"network_error_rel": err, "sp_lambda_min": lam, "coverage": coverage}
+
+
+def _evaluate(cfg: DictConfig, network: LearnedInverse, record: bool) -> tuple[RolloutResult, object]:
+    setup = build(cfg, network=network)
+    with torch.no_grad():
+        result = rollout(setup.plant, setup.controller, setup.protocol, record=record)
+    return result, setup
+
+
+def _explicit_groups() -> set[str] | None:
+    """Config groups chosen on the command line (None outside a Hydra run: then all are compared)."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        if not HydraConfig.initialized():
+            return None
+        return {o.split("=", 1)[0].lstrip("+~") for o in HydraConfig.get().overrides.task if "=" in o}
+    except Exception:  # noqa: BLE001 - no Hydra context
+        return None
+
+
+def _check_resume(cfg: DictConfig, ckpt: dict) -> None:
+    saved = ckpt["config"]
+    explicit = _explicit_groups()
+    for group in ("plant", "network"):
+        if explicit is not None and group not in explicit:
+            continue
+        theirs = saved.get(group, {}).get("_target_")
+        ours = cfg[group].get("_target_")
+        if theirs != ours:
+            raise CheckpointError(
+                f"resume: the checkpoint is for {group} {theirs}, this run asks for {ours}; "
+                f"resume with the same {group} (or drop resume=)"
+            )
+    if "train_state" not in ckpt:
+        raise CheckpointError("resume: the checkpoint holds no training state (it is not from an online run)")
+
+
+def run(cfg: DictConfig, out_dir: Path) -> dict:
+    """The online loop: measure → control (SDS with the network in both roles) → step → learn → log.
+
+    Episodes of ``experiment.train.batch`` plants run in parallel with set-points and start states
+    drawn from the configured boxes; the first ``babble_episodes`` use random held actions (motor
+    babbling) so that the network has something to start from. Each control step's pair
+    ``(q_k, (q_{k+1} − q_k)/Δt_c, u_k)`` — the *effective* action, SPEC §2.6 — updates the network.
+    Every ``eval_every`` episodes the Fig. 3 protocol runs with the current network; every
+    ``checkpoint_every`` episodes (and at the end) a checkpoint is written, from which
+    ``resume=PATH`` continues with the same result.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ckpt = None
+    if cfg.get("resume"):
+        ckpt = load_checkpoint(cfg.resume)
+        _check_resume(cfg, ckpt)
+        resumed_cfg = OmegaConf.create(ckpt["config"])
+        resumed_cfg.resume = cfg.resume
+        explicit = _explicit_groups()
+        if explicit is None or "experiment.train.episodes" in explicit:  # extending the budget is allowed
+            resumed_cfg.experiment.train.episodes = cfg.experiment.train.episodes
+        cfg = resumed_cfg
+
+    device = resolve_device(str(cfg.device))
+    dtype = _as_dtype(str(cfg.dtype))
+    nominal: ControlAffinePlant = instantiate_checked(cfg.plant, "plant", dtype=dtype, device=device)
+    perturbation: Perturbation = instantiate_checked(cfg.perturbation, "perturbation")
+    perturbation.validate(nominal)
+    s = TrainSettings.from_cfg(cfg.experiment.train, nominal)
+    if not is_learned(cfg.network):
+        raise ValueError(
+            f"experiment {cfg.experiment.name} learns a network: network={cfg.network._target_} has nothing to "
+            "learn; use network=pda|rbf|cmac|llm|mlp"
+        )
+    network = make_network(cfg.network, nominal, perturbation, (s.region_low, s.region_high)).to(device, dtype)
+    n_sub = substeps(float(cfg.sim.dt), float(cfg.sim.control_dt))
+    dtc = float(cfg.sim.control_dt)
+    steps = round(s.episode_s / dtc)
+    if steps < 2:
+        raise ValueError(f"experiment.train.episode_s={s.episode_s} must span at least 2 control intervals")
+    build(cfg, network=network)  # validates the evaluation protocol before any learning
+
+    controller: Controller = instantiate_checked(
+        cfg.controller, "controller", model=network, control_dt=dtc, u_low=nominal.u_low, u_high=nominal.u_high
+    )
+    probe = Probe(nominal, s, controller.speed_field.field_gain)
+    gen = torch.Generator(device="cpu").manual_seed(int(cfg.seed))
+    history: dict[str, list[float]] = {}
+    episode0, control_steps, wall_s = 0, 0, 0.0
+    if ckpt is not None:
+        network.load_state_dict({k: v.to(device) for k, v in ckpt["model_state"].items()})
+        ts = ckpt["train_state"]
+        gen.set_state(ts["generator_state"])
+        episode0, control_steps, wall_s = int(ts["episode"]), int(ts["control_steps"]), float(ts["wall_s"])
+        history = {k: list(v) for k, v in ts["history"].items()}
+        log.info("resuming %s from episode %d", cfg.resume, episode0)
+
+    logger = RunLogger(out_dir / "tensorboard", enabled=bool(cfg.output.tensorboard))
+    logger.text("config", "```yaml\n" + OmegaConf.to_yaml(cfg, resolve=True) + "\n```")
+    (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    like = torch.empty(0, dtype=dtype, device=device)
+
+    def checkpoint(episode: int) -> None:
+        save_checkpoint(
+            out_dir / "checkpoint.pt",
+            {
+                "config": OmegaConf.to_container(cfg, resolve=True),
+                "model_class": f"{type(network).__module__}.{type(network).__qualname__}",
+                "model_state": {k: v.detach().cpu().clone() for k, v in network.state_dict().items()},
+                "controller_state": {},
+                "plant_class": cfg.plant._target_,
+                "network_region": [list(s.region_low), list(s.region_high)],
+                "train_state": {
+                    "episode": episode,
+                    "generator_state": gen.get_state(),
+                    "control_steps": control_steps,
+                    "wall_s": wall_s,
+                    "history": history,
+                },
+            },
+        )
+
+    bar = tqdm(
+        range(episode0, s.episodes),
+        initial=episode0,
+        total=s.episodes,
+        disable=not s.progress,
+        desc=f"learn {type(network).__name__}",
+        unit="ep",
+    )
+    for ep in bar:
+        start = time.perf_counter()
+        q = _uniform(gen, s.start_low, s.start_high, s.batch, like)
+        q_star = _uniform(gen, s.setpoint_low, s.setpoint_high, s.batch, like)
+        babbling = ep < s.babble_episodes
+        noise = torch.randn(steps, s.batch, nominal.m, generator=gen, dtype=torch.float64).to(device, dtype)
+        if babbling:
+            held = _uniform(gen, s.babble_u_low, s.babble_u_high, s.batch * steps, like).reshape(steps, s.batch, -1)
+            held = held[(torch.arange(steps) // s.babble_hold_steps) * s.babble_hold_steps]
+        controller.reset(q)
+        active = torch.ones(s.batch, dtype=torch.bool, device=device)
+        sq_err = torch.zeros(s.batch, nominal.n, dtype=dtype, device=device)
+        losses, rejected = [], 0
+        for k in range(steps):
+            with torch.no_grad():
+                u = held[k] if babbling else controller.act(q, q_star, active=active)
+                u = nominal.clip(u + s.exploration_noise * noise[k])
+                u = torch.where(active.unsqueeze(-1), u, torch.zeros_like(u))
+                q_next = nominal.advance(q, u, float(cfg.sim.dt), n_sub, str(cfg.sim.integrator))
+                ok = active & nominal.in_domain(q_next) & torch.isfinite(u).all(-1)
+                response = (q_next - q) / dtc
+                at = {"start": q, "midpoint": 0.5 * (q + q_next), "end": q_next}[s.pair_state]
+            if bool(ok.any()):
+                stats = network.update(at[ok], response[ok], u[ok])
+                rejected += int(stats.get("rejected", 0.0))
+                if "loss" in stats:
+                    losses.append(float(stats["loss"]))
+            control_steps += int(ok.sum())
+            with torch.no_grad():
+                q = torch.where(ok.unsqueeze(-1), q_next, q)
+                active = ok
+                err = 100.0 * (q - q_star) / nominal.error_scale(q_star)
+                sq_err += torch.where(active.unsqueeze(-1), err.square(), torch.zeros_like(err))
+        wall_s += time.perf_counter() - start
+
+        alive = active.sum().clamp(min=1)
+        rms = (sq_err.sum(0) / (alive * steps)).sqrt()
+        row = {f"track/rms_error_pct/{name}": float(rms[j]) for j, name in enumerate(nominal.state_names)}
+        row["track/diverged"] = float(s.batch - int(active.sum()))
+        row["learn/loss"] = sum(losses) / len(losses) if losses else math.nan
+        row["learn/rejected_updates"] = float(rejected)
+        row["learn/units"] = float(network.num_units())
+        row["learn/control_steps"] = float(control_steps)
+        row.update({f"learn/{k}": v for k, v in probe.measure(network).items()})
+        if s.eval_every and ((ep + 1) % s.eval_every == 0 or ep + 1 == s.episodes):
+            result, setup = _evaluate(cfg, network, record=False)
+            for i, c in enumerate(setup.cases):
+                end = result.phase_end_error_pct[:, i, 0]
+                for p in range(end.shape[0]):
+                    value = float(end[p])
+                    row[f"eval/{c.name}/phase{p + 1}_end_error_pct/{nominal.state_names[0]}"] = (
+                        value if math.isfinite(value) else math.nan
+                    )
+        for tag, value in row.items():
+            history.setdefault(tag, []).append(value)
+            if math.isfinite(value):
+                logger.record(tag, value)
+        logger.dump(ep + 1)
+        bar.set_postfix(err=f"{row['learn/network_error_rel']:.3f}", units=int(row["learn/units"]))
+        if s.checkpoint_every and (ep + 1) % s.checkpoint_every == 0 and ep + 1 < s.episodes:
+            checkpoint(ep + 1)
+    bar.close()
+
+    result, setup = _evaluate(cfg, network, record=True)
+    names = [c.name for c in setup.cases]
+    probe_final = probe.measure(network)
+    metrics = {
+        "experiment": str(cfg.experiment.name),
+        "runs": case_metrics(result, names),
+        "env_steps_per_s": round(result.env_steps_per_s, 1),
+        "learning": {
+            "network": type(network).__name__,
+            "control_steps": control_steps,
+            "episodes": s.episodes,
+            "wall_s": round(wall_s, 3),
+            "units": int(network.num_units()),
+            "rejected_updates": int(network.rejected),
+            "network_error_rel": round(probe_final["network_error_rel"], 6),
+            "sp_lambda_min": round(probe_final["sp_lambda_min"], 6),
+            "coverage": round(probe_final["coverage"], 6),
+        },
+    }
+    ideal = torch.stack([setup.plant.inverse(x, torch.zeros_like(x)) for x in result.q_star])
+    fig = tracking_figure(
+        result,
+        names,
+        nominal.state_names,
+        nominal.control_names,
+        ideal,
+        title=f"{cfg.experiment.name}: {type(network).__name__}, {setup.perturbation.describe()}",
+    )
+    logger.figure("figures/tracking", fig)
+    if bool(cfg.output.figure):
+        fig.savefig(out_dir / f"{cfg.experiment.name}.png", dpi=110)
+    plt.close(fig)
+    if hasattr(network, "figure"):
+        gfig = network.figure()
+        logger.figure("figures/network", gfig)
+        if bool(cfg.output.figure):
+            gfig.savefig(out_dir / "network.png", dpi=110)
+        plt.close(gfig)
+    logger.close()
+    if bool(cfg.output.checkpoint):
+        checkpoint(s.episodes)
+    write_json(out_dir / "metrics.json", metrics)
+    log.info("\n%s", format_table(metrics["runs"], nominal.state_names))
+    log.info("learning: %s", metrics["learning"])
+    return metrics

@@ -1,0 +1,104 @@
+"""Shared helpers: composing the Hydra configs in conf/, the list of config-group options, runs."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import hydra
+import pytest
+import torch
+from omegaconf import DictConfig
+
+REPO = Path(__file__).resolve().parents[1]
+CONF_DIR = REPO / "conf"
+GROUPS = ("plant", "network", "controller", "perturbation", "experiment")
+
+
+def group_options(group: str) -> list[str]:
+    """The options of config group ``group``: the yaml files in ``conf/<group>/``."""
+    return sorted(p.stem for p in (CONF_DIR / group).glob("*.yaml"))
+
+
+# every (group, option) pair shipped in conf/, discovered from the files (not hard-coded)
+CONFIG_OPTIONS: list[tuple[str, str]] = [(g, o) for g in GROUPS for o in group_options(g)]
+EXPERIMENTS: list[str] = group_options("experiment")
+
+NO_OUTPUTS = ["output.tensorboard=false", "output.figure=false"]
+
+
+def quiet(overrides: list[str], outputs: bool = False) -> list[str]:
+    """``overrides`` plus ``output.tensorboard=false output.figure=false`` unless ``outputs``.
+
+    An explicit ``output.tensorboard=...`` / ``output.figure=...`` in ``overrides`` wins.
+    """
+    if outputs:
+        return list(overrides)
+    given = {o.split("=", 1)[0].lstrip("+~") for o in overrides}
+    return list(overrides) + [o for o in NO_OUTPUTS if o.split("=", 1)[0] not in given]
+
+
+def compose_cfg(
+    overrides: list[str],
+    tmp_path: Path | None = None,
+    *,
+    config_name: str = "train",
+    outputs: bool = False,
+) -> DictConfig:
+    """Compose ``conf/<config_name>.yaml`` with ``overrides`` exactly as the scripts would.
+
+    TensorBoard and the PNG figure are switched off unless ``outputs=True`` (they cost time and are
+    tested once). ``tmp_path``, if given, is recorded as ``hydra.run.dir`` (the output folder the
+    test passes to ``train`` / ``evaluate``), as the command line would do.
+    """
+    ov = quiet(overrides, outputs=outputs)
+    if tmp_path is not None:
+        ov.append(f"hydra.run.dir={tmp_path}")
+    with hydra.initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return hydra.compose(config_name, overrides=ov)
+
+
+def load_metrics(path: Path) -> dict:
+    """Parse metrics.json strictly: a NaN / Infinity literal anywhere fails the test."""
+
+    def no_nan(token: str) -> float:
+        raise AssertionError(f"{path} holds the non-JSON constant {token}")
+
+    with open(path) as fh:
+        return json.load(fh, parse_constant=no_nan)
+
+
+def assert_no_nan(obj: object) -> None:
+    """No float NaN/inf anywhere in a nested metrics structure (None marks missing values)."""
+    if isinstance(obj, dict):
+        for v in obj.values():
+            assert_no_nan(v)
+    elif isinstance(obj, (list, tuple)):
+        for v in obj:
+            assert_no_nan(v)
+    elif isinstance(obj, float):
+        assert math.isfinite(obj), obj
+
+
+def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
+    """``group_option`` parametrizes over every option of every config group in conf/."""
+    if "group_option" in metafunc.fixturenames:
+        metafunc.parametrize("group_option", CONFIG_OPTIONS, ids=[f"{g}={o}" for g, o in CONFIG_OPTIONS])
+    if "experiment_name" in metafunc.fixturenames:
+        metafunc.parametrize("experiment_name", EXPERIMENTS)
+
+
+@pytest.fixture
+def compose():
+    """The ``compose_cfg`` helper as a fixture."""
+    return compose_cfg
+
+
+@pytest.fixture(autouse=True)
+def _float64_default():
+    """Tests build tensors in float64 (the package default dtype); restore the global default after."""
+    old = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    yield
+    torch.set_default_dtype(old)

@@ -1,0 +1,40 @@
+"""The command-line scripts (a few subprocess runs; the science is tested through the functions)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+from conftest import REPO, load_metrics
+
+
+def _train(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "scripts/train.py", *args], cwd=REPO, capture_output=True, text=True, timeout=120
+    )
+
+
+def test_train_cli_writes_metrics(tmp_path):
+    proc = _train("experiment=fig3", f"hydra.run.dir={tmp_path}", "output.tensorboard=false")
+    assert proc.returncode == 0, proc.stderr
+    metrics = load_metrics(tmp_path / "metrics.json")
+    assert metrics["experiment"] == "fig3"
+    # same reproduction number as the in-process run (SPEC §1.6: −47.1 %, tolerance 0.5 pp)
+    assert abs(metrics["runs"]["approximate_no_feedback"]["phase_end_error_pct"][0][0] + 47.1) < 0.5
+    assert (tmp_path / "checkpoint.pt").is_file()
+    assert (tmp_path / "fig3.png").is_file()
+
+
+def test_train_cli_misspelled_key(tmp_path):
+    proc = _train("sim.dtt=1", f"hydra.run.dir={tmp_path}")
+    assert proc.returncode != 0
+    assert "Could not override 'sim.dtt'" in proc.stderr
+    assert not (tmp_path / "metrics.json").exists()
+
+
+def test_train_cli_bad_value(tmp_path):
+    proc = _train("sim.dt=-1", f"hydra.run.dir={tmp_path}")
+    assert proc.returncode != 0
+    assert "sim.dt" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "checkpoint.pt").exists()

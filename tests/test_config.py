@@ -1,0 +1,113 @@
+"""Every shipped config option composes and builds; bad keys and bad values fail early and clearly."""
+
+from __future__ import annotations
+
+import hydra
+import omegaconf
+import pytest
+import torch
+from conftest import CONFIG_OPTIONS, EXPERIMENTS, compose_cfg
+from hydra.utils import get_class
+
+from sdsnet.run import build
+
+DEFAULT_EXPERIMENT = "fig3"
+
+
+def _experiment_for(group: str, option: str) -> str:
+    """An experiment that fits ``group=option``: the experiment itself, or for a plant option the
+    first shipped experiment whose own plant is that plant (the experiments' set-points, cases and
+    perturbations are written for one plant); the default experiment otherwise."""
+    if group == "experiment":
+        return option
+    if group == "plant":
+        target = compose_cfg([f"plant={option}"]).plant._target_
+        for exp in [DEFAULT_EXPERIMENT, *EXPERIMENTS]:
+            if compose_cfg([f"experiment={exp}"]).plant._target_ == target:
+                return exp
+        pytest.fail(f"no shipped experiment uses plant={option}")
+    return DEFAULT_EXPERIMENT
+
+
+def test_options_discovered():
+    groups = {g for g, _ in CONFIG_OPTIONS}
+    assert groups == {"plant", "network", "controller", "perturbation", "experiment"}
+    assert {"fig3", "fig3_clipped", "gain_limit", "linear_step"} <= set(EXPERIMENTS)
+
+
+def test_every_option_composes_and_builds(group_option):
+    group, option = group_option
+    experiment = _experiment_for(group, option)
+    overrides = [f"experiment={experiment}"] if group != "experiment" else []
+    overrides.append(f"{group}={option}")
+    cfg = compose_cfg(overrides)
+    setup = build(cfg)
+    # the built objects are the configured ones, one episode per case
+    assert isinstance(setup.nominal, get_class(cfg.plant._target_))
+    assert isinstance(setup.controller, get_class(cfg.controller._target_))
+    n_cases = len(cfg.experiment.cases)
+    assert len(setup.cases) == n_cases
+    assert setup.protocol.q0.shape == (n_cases, setup.nominal.n)
+    assert setup.protocol.setpoints.shape == (len(cfg.experiment.setpoints), n_cases, setup.nominal.n)
+    assert setup.dtype == torch.float64
+    assert setup.protocol.substeps == round(cfg.sim.control_dt / cfg.sim.dt)
+
+
+def test_every_experiment_builds_alone(experiment_name):
+    setup = build(compose_cfg([f"experiment={experiment_name}"]))
+    assert setup.cases
+
+
+def test_evaluate_config_composes():
+    cfg = compose_cfg(["checkpoint=/nonexistent.pt"], config_name="evaluate")
+    assert cfg.checkpoint == "/nonexistent.pt"
+    assert cfg.experiment.name == DEFAULT_EXPERIMENT
+
+
+def test_misspelled_key_fails_at_compose():
+    with pytest.raises(hydra.errors.ConfigCompositionException, match="sim.dtt"):
+        compose_cfg(["sim.dtt=0.1"])
+
+
+def test_misspelled_parameter_needs_plus_to_reach_build():
+    # without '+' a new key inside perturbation.model_scale is rejected by Hydra's struct mode
+    with pytest.raises(hydra.errors.ConfigCompositionException, match="gammma"):
+        compose_cfg(["experiment=fig3", "perturbation.model_scale.gammma=1.1"])
+
+
+BAD_VALUES = [
+    (["sim.dt=0"], "sim.dt"),
+    (["sim.dt=-0.01"], "sim.dt"),
+    (["sim.control_dt=0.505"], "control_dt"),
+    (["controller.gain=-1"], "gain"),
+    (["experiment.setpoints=[[1.5,0.5],[0.17,0.79]]"], "experiment.setpoints"),
+    (["experiment.q0=[0.1,0.2,0.3]"], "experiment.q0"),
+    (["sim.integrator=foo"], "sim.integrator"),
+    (["sim.measurement_noise=-0.1"], "sim.measurement_noise"),
+    (["experiment.phase_s=0.25"], "experiment.phase_s"),
+    # a misspelled plant parameter given with '+' reaches build and is rejected there
+    (["experiment=fig3", "+perturbation.model_scale.gammma=1.1"], "gammma"),
+    # values that the plant / controller constructors reject (they are built by hydra.utils.instantiate)
+    (["plant.params.gamma=-1"], "plant.params.gamma"),
+    (["plant.u_low=[0.0]"], "plant.u_low"),
+    (["controller.velocity=sideways"], "controller.velocity"),
+]
+
+
+@pytest.mark.parametrize("overrides, key", BAD_VALUES, ids=[" ".join(o) for o, _ in BAD_VALUES])
+def test_bad_value_raises_value_error_naming_key(overrides, key):
+    cfg = compose_cfg(overrides)
+    with pytest.raises(ValueError, match=key.replace(".", r"\.")):
+        build(cfg)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is available here")
+def test_cuda_absent_raises_value_error():
+    with pytest.raises(ValueError, match="device"):
+        build(compose_cfg(["device=cuda"]))
+
+
+def test_struct_mode_protects_config():
+    cfg = compose_cfg([])
+    with pytest.raises(omegaconf.errors.ConfigAttributeError):
+        _ = cfg.sim.dtt
