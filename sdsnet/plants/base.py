@@ -190,7 +190,9 @@ class ControlAffinePlant(ABC):
         return q
 
     def solve_input(self, q: Tensor, r: Tensor) -> Tensor:
-        """``u = A⁻(q) r``: the exact inverse (m = n) or the least-norm right inverse (m > n).
+        """``u = A⁻(q) r``: the exact inverse (m = n), the least-norm right inverse ``Aᵀ(AAᵀ)⁻¹``
+        (m > n, redundant actuators) or the least-squares left inverse ``(AᵀA)⁻¹Aᵀ`` (m < n, e.g.
+        a mechanical plant in phase space, where only the acceleration rows of ``A`` are non-zero).
 
         ``q, r: (B, n)`` -> ``(B, m)``. A singular ``A`` gives non-finite entries for that element
         only (never an exception for the whole batch).
@@ -199,9 +201,12 @@ class ControlAffinePlant(ABC):
         if self.m == self.n:
             u, _ = torch.linalg.solve_ex(a, r.unsqueeze(-1))
             return u.squeeze(-1)
-        aat = a @ a.transpose(-1, -2)
-        y, _ = torch.linalg.solve_ex(aat, r.unsqueeze(-1))
-        return (a.transpose(-1, -2) @ y).squeeze(-1)
+        at = a.transpose(-1, -2)
+        if self.m > self.n:
+            y, _ = torch.linalg.solve_ex(a @ at, r.unsqueeze(-1))
+            return (at @ y).squeeze(-1)
+        u, _ = torch.linalg.solve_ex(at @ a, (at @ r.unsqueeze(-1)))
+        return u.squeeze(-1)
 
     def inverse(self, q: Tensor, qdot: Tensor) -> Tensor:
         """Inverse dynamics ``p(q, q̇) = A⁻(q)(q̇ − b(q))`` (SPEC eq. 2.3): ``(B, m)``."""

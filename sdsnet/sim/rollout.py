@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import torch
@@ -98,6 +99,7 @@ def rollout(
     record: bool = True,
     measurement_noise: float = 0.0,
     generator: torch.Generator | None = None,
+    plant_schedule: Callable[[float], dict[str, Tensor] | None] | None = None,
 ) -> RolloutResult:
     """Simulate B closed-loop episodes at once: measure → control → hold u for ``control_dt``.
 
@@ -106,6 +108,10 @@ def rollout(
     ``generator``) at the control instants. An element whose state leaves the plant's domain, turns
     non-finite, or is given a non-finite control is marked diverged at that instant and frozen at its
     last valid state; the others go on. Memory is O(B) with ``record=False``.
+
+    ``plant_schedule(t)`` (optional) is called at every control instant ``t`` and returns parameter
+    overrides of the true plant from then on (e.g. a payload grasped at 2 s, released at 4 s,
+    per batch element), or ``None`` for no change; the controller is not told.
     """
     protocol.validate(plant)
     if measurement_noise < 0:
@@ -127,6 +133,7 @@ def rollout(
     rec_t, rec_q, rec_qs, rec_e, rec_u = [], [], [], [], []
     u_prev = torch.zeros(batch, plant.m, dtype=q.dtype, device=q.device)
 
+    base_plant = plant
     controller.reset(q)
     start = time.perf_counter()
     k = 0
@@ -147,6 +154,10 @@ def rollout(
                 rec_q.append(q.clone())
                 rec_qs.append(q_star.clone())
                 rec_e.append(err)
+            if plant_schedule is not None:
+                overrides = plant_schedule(k * dtc)
+                if overrides is not None:
+                    plant = base_plant.with_params(**overrides)
             measured = q
             if measurement_noise > 0:
                 noise = torch.randn(q.shape, generator=generator, dtype=q.dtype, device="cpu").to(q.device)
