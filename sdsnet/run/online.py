@@ -184,8 +184,131 @@ def _check_resume(cfg: DictConfig, ckpt: dict) -> None:
         raise CheckpointError("resume: the checkpoint holds no training state (it is not from an online run)")
 
 
+class OnlineLearner:
+    """The state of one online-learning run and its loop body (``run_episode``).
+
+    Built by ``make_learner(cfg)``, which validates everything before any learning. Randomness
+    (start states, set-points, babbling actions, exploration noise) comes from ``self.gen``, seeded
+    with ``cfg.seed`` and saved by ``state()``, so a resumed run continues identically.
+    """
+
+    def __init__(self, cfg: DictConfig, nominal: ControlAffinePlant, network: LearnedInverse, s: TrainSettings):
+        self.cfg, self.nominal, self.network, self.s = cfg, nominal, network, s
+        self.dt = float(cfg.sim.dt)
+        self.control_dt = float(cfg.sim.control_dt)
+        self.n_sub = substeps(self.dt, self.control_dt)
+        self.integrator = str(cfg.sim.integrator)
+        self.steps = round(s.episode_s / self.control_dt)
+        if self.steps < 2:
+            raise ValueError(f"experiment.train.episode_s={s.episode_s} must span at least 2 control intervals")
+        self.controller: Controller = instantiate_checked(
+            cfg.controller,
+            "controller",
+            model=network,
+            control_dt=self.control_dt,
+            u_low=nominal.u_low,
+            u_high=nominal.u_high,
+        )
+        self.probe = Probe(nominal, s, self.controller.speed_field.field_gain)
+        self.gen = torch.Generator(device="cpu").manual_seed(int(cfg.seed))
+        self.like = torch.empty(0, dtype=nominal.dtype, device=nominal.device)
+        self.episode, self.control_steps, self.wall_s = 0, 0, 0.0
+        self.history: dict[str, list[float]] = {}
+
+    def state(self) -> dict:
+        """Counters, generator state and learning curves (tensors and primitives only)."""
+        return {
+            "episode": self.episode,
+            "generator_state": self.gen.get_state(),
+            "control_steps": self.control_steps,
+            "wall_s": self.wall_s,
+            "history": self.history,
+        }
+
+    def load(self, ts: dict) -> None:
+        """Restore what ``state`` returned."""
+        self.gen.set_state(ts["generator_state"])
+        self.episode, self.control_steps = int(ts["episode"]), int(ts["control_steps"])
+        self.wall_s = float(ts["wall_s"])
+        self.history = {k: list(v) for k, v in ts["history"].items()}
+
+    def run_episode(self) -> dict[str, float]:
+        """One episode of ``batch`` plants: measure → control → step → learn; returns its statistics."""
+        s, plant, network, controller = self.s, self.nominal, self.network, self.controller
+        start = time.perf_counter()
+        q = _uniform(self.gen, s.start_low, s.start_high, s.batch, self.like)
+        q_star = _uniform(self.gen, s.setpoint_low, s.setpoint_high, s.batch, self.like)
+        babbling = self.episode < s.babble_episodes
+        noise = torch.randn(self.steps, s.batch, plant.m, generator=self.gen, dtype=torch.float64)
+        noise = noise.to(plant.device, plant.dtype)
+        if babbling:
+            held = _uniform(self.gen, s.babble_u_low, s.babble_u_high, s.batch * self.steps, self.like)
+            held = held.reshape(self.steps, s.batch, -1)
+            held = held[(torch.arange(self.steps) // s.babble_hold_steps) * s.babble_hold_steps]
+        controller.reset(q)
+        active = torch.ones(s.batch, dtype=torch.bool, device=plant.device)
+        sq_err = torch.zeros(s.batch, plant.n, dtype=plant.dtype, device=plant.device)
+        losses, rejected = [], 0
+        for k in range(self.steps):
+            with torch.no_grad():
+                u = held[k] if babbling else controller.act(q, q_star, active=active)
+                u = plant.clip(u + s.exploration_noise * noise[k])
+                u = torch.where(active.unsqueeze(-1), u, torch.zeros_like(u))
+                q_next = plant.advance(q, u, self.dt, self.n_sub, self.integrator)
+                ok = active & plant.in_domain(q_next) & torch.isfinite(u).all(-1)
+                response = (q_next - q) / self.control_dt  # the measured response over the interval
+                at = {"start": q, "midpoint": 0.5 * (q + q_next), "end": q_next}[s.pair_state]
+            if bool(ok.any()):  # the pair: (state, response) -> the effective action u = p(q, v) + w
+                stats = network.update(at[ok], response[ok], u[ok])
+                rejected += int(stats.get("rejected", 0.0))
+                if "loss" in stats:
+                    losses.append(float(stats["loss"]))
+            self.control_steps += int(ok.sum())
+            with torch.no_grad():
+                q = torch.where(ok.unsqueeze(-1), q_next, q)
+                active = ok
+                err = 100.0 * (q - q_star) / plant.error_scale(q_star)
+                sq_err += torch.where(active.unsqueeze(-1), err.square(), torch.zeros_like(err))
+        self.wall_s += time.perf_counter() - start
+        self.episode += 1
+
+        rms = (sq_err.sum(0) / (active.sum().clamp(min=1) * self.steps)).sqrt()
+        row = {f"track/rms_error_pct/{name}": float(rms[j]) for j, name in enumerate(plant.state_names)}
+        row["track/diverged"] = float(s.batch - int(active.sum()))
+        row["learn/loss"] = sum(losses) / len(losses) if losses else math.nan
+        row["learn/rejected_updates"] = float(rejected)
+        row["learn/units"] = float(network.num_units())
+        row["learn/control_steps"] = float(self.control_steps)
+        row.update({f"learn/{k}": v for k, v in self.probe.measure(network).items()})
+        return row
+
+    def evaluate(self, record: bool = False) -> tuple[RolloutResult, object]:
+        """The experiment's evaluation protocol (Fig. 3) with the current network."""
+        return _evaluate(self.cfg, self.network, record=record)
+
+
+def make_learner(cfg: DictConfig) -> OnlineLearner:
+    """Build and validate plant, network, controller and settings of an online-learning run."""
+    device = resolve_device(str(cfg.device))
+    dtype = _as_dtype(str(cfg.dtype))
+    nominal: ControlAffinePlant = instantiate_checked(cfg.plant, "plant", dtype=dtype, device=device)
+    perturbation: Perturbation = instantiate_checked(cfg.perturbation, "perturbation")
+    perturbation.validate(nominal)
+    if "train" not in cfg.experiment:
+        raise ValueError(f"experiment {cfg.experiment.name} has no experiment.train section to learn from")
+    s = TrainSettings.from_cfg(cfg.experiment.train, nominal)
+    if not is_learned(cfg.network):
+        raise ValueError(
+            f"experiment {cfg.experiment.name} learns a network: network={cfg.network._target_} has nothing to "
+            "learn; use network=pda|rbf|cmac|llm|mlp"
+        )
+    network = make_network(cfg.network, nominal, perturbation, (s.region_low, s.region_high)).to(device, dtype)
+    build(cfg, network=network)  # validates the evaluation protocol before any learning
+    return OnlineLearner(cfg, nominal, network, s)
+
+
 def run(cfg: DictConfig, out_dir: Path) -> dict:
-    """The online loop: measure → control (SDS with the network in both roles) → step → learn → log.
+    """Learn online, evaluating and checkpointing periodically, then evaluate on the Fig. 3 protocol.
 
     Episodes of ``experiment.train.batch`` plants run in parallel with set-points and start states
     drawn from the configured boxes; the first ``babble_episodes`` use random held actions (motor
@@ -207,47 +330,18 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         if explicit is None or "experiment.train.episodes" in explicit:  # extending the budget is allowed
             resumed_cfg.experiment.train.episodes = cfg.experiment.train.episodes
         cfg = resumed_cfg
-
-    device = resolve_device(str(cfg.device))
-    dtype = _as_dtype(str(cfg.dtype))
-    nominal: ControlAffinePlant = instantiate_checked(cfg.plant, "plant", dtype=dtype, device=device)
-    perturbation: Perturbation = instantiate_checked(cfg.perturbation, "perturbation")
-    perturbation.validate(nominal)
-    s = TrainSettings.from_cfg(cfg.experiment.train, nominal)
-    if not is_learned(cfg.network):
-        raise ValueError(
-            f"experiment {cfg.experiment.name} learns a network: network={cfg.network._target_} has nothing to "
-            "learn; use network=pda|rbf|cmac|llm|mlp"
-        )
-    network = make_network(cfg.network, nominal, perturbation, (s.region_low, s.region_high)).to(device, dtype)
-    n_sub = substeps(float(cfg.sim.dt), float(cfg.sim.control_dt))
-    dtc = float(cfg.sim.control_dt)
-    steps = round(s.episode_s / dtc)
-    if steps < 2:
-        raise ValueError(f"experiment.train.episode_s={s.episode_s} must span at least 2 control intervals")
-    build(cfg, network=network)  # validates the evaluation protocol before any learning
-
-    controller: Controller = instantiate_checked(
-        cfg.controller, "controller", model=network, control_dt=dtc, u_low=nominal.u_low, u_high=nominal.u_high
-    )
-    probe = Probe(nominal, s, controller.speed_field.field_gain)
-    gen = torch.Generator(device="cpu").manual_seed(int(cfg.seed))
-    history: dict[str, list[float]] = {}
-    episode0, control_steps, wall_s = 0, 0, 0.0
+    learner = make_learner(cfg)
+    network, nominal, s = learner.network, learner.nominal, learner.s
     if ckpt is not None:
-        network.load_state_dict({k: v.to(device) for k, v in ckpt["model_state"].items()})
-        ts = ckpt["train_state"]
-        gen.set_state(ts["generator_state"])
-        episode0, control_steps, wall_s = int(ts["episode"]), int(ts["control_steps"]), float(ts["wall_s"])
-        history = {k: list(v) for k, v in ts["history"].items()}
-        log.info("resuming %s from episode %d", cfg.resume, episode0)
+        network.load_state_dict({k: v.to(nominal.device) for k, v in ckpt["model_state"].items()})
+        learner.load(ckpt["train_state"])
+        log.info("resuming %s from episode %d", cfg.resume, learner.episode)
 
     logger = RunLogger(out_dir / "tensorboard", enabled=bool(cfg.output.tensorboard))
     logger.text("config", "```yaml\n" + OmegaConf.to_yaml(cfg, resolve=True) + "\n```")
     (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-    like = torch.empty(0, dtype=dtype, device=device)
 
-    def checkpoint(episode: int) -> None:
+    def checkpoint() -> None:
         save_checkpoint(
             out_dir / "checkpoint.pt",
             {
@@ -257,90 +351,40 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
                 "controller_state": {},
                 "plant_class": cfg.plant._target_,
                 "network_region": [list(s.region_low), list(s.region_high)],
-                "train_state": {
-                    "episode": episode,
-                    "generator_state": gen.get_state(),
-                    "control_steps": control_steps,
-                    "wall_s": wall_s,
-                    "history": history,
-                },
+                "train_state": learner.state(),
             },
         )
 
     bar = tqdm(
-        range(episode0, s.episodes),
-        initial=episode0,
         total=s.episodes,
+        initial=learner.episode,
         disable=not s.progress,
         desc=f"learn {type(network).__name__}",
         unit="ep",
     )
-    for ep in bar:
-        start = time.perf_counter()
-        q = _uniform(gen, s.start_low, s.start_high, s.batch, like)
-        q_star = _uniform(gen, s.setpoint_low, s.setpoint_high, s.batch, like)
-        babbling = ep < s.babble_episodes
-        noise = torch.randn(steps, s.batch, nominal.m, generator=gen, dtype=torch.float64).to(device, dtype)
-        if babbling:
-            held = _uniform(gen, s.babble_u_low, s.babble_u_high, s.batch * steps, like).reshape(steps, s.batch, -1)
-            held = held[(torch.arange(steps) // s.babble_hold_steps) * s.babble_hold_steps]
-        controller.reset(q)
-        active = torch.ones(s.batch, dtype=torch.bool, device=device)
-        sq_err = torch.zeros(s.batch, nominal.n, dtype=dtype, device=device)
-        losses, rejected = [], 0
-        for k in range(steps):
-            with torch.no_grad():
-                u = held[k] if babbling else controller.act(q, q_star, active=active)
-                u = nominal.clip(u + s.exploration_noise * noise[k])
-                u = torch.where(active.unsqueeze(-1), u, torch.zeros_like(u))
-                q_next = nominal.advance(q, u, float(cfg.sim.dt), n_sub, str(cfg.sim.integrator))
-                ok = active & nominal.in_domain(q_next) & torch.isfinite(u).all(-1)
-                response = (q_next - q) / dtc
-                at = {"start": q, "midpoint": 0.5 * (q + q_next), "end": q_next}[s.pair_state]
-            if bool(ok.any()):
-                stats = network.update(at[ok], response[ok], u[ok])
-                rejected += int(stats.get("rejected", 0.0))
-                if "loss" in stats:
-                    losses.append(float(stats["loss"]))
-            control_steps += int(ok.sum())
-            with torch.no_grad():
-                q = torch.where(ok.unsqueeze(-1), q_next, q)
-                active = ok
-                err = 100.0 * (q - q_star) / nominal.error_scale(q_star)
-                sq_err += torch.where(active.unsqueeze(-1), err.square(), torch.zeros_like(err))
-        wall_s += time.perf_counter() - start
-
-        alive = active.sum().clamp(min=1)
-        rms = (sq_err.sum(0) / (alive * steps)).sqrt()
-        row = {f"track/rms_error_pct/{name}": float(rms[j]) for j, name in enumerate(nominal.state_names)}
-        row["track/diverged"] = float(s.batch - int(active.sum()))
-        row["learn/loss"] = sum(losses) / len(losses) if losses else math.nan
-        row["learn/rejected_updates"] = float(rejected)
-        row["learn/units"] = float(network.num_units())
-        row["learn/control_steps"] = float(control_steps)
-        row.update({f"learn/{k}": v for k, v in probe.measure(network).items()})
-        if s.eval_every and ((ep + 1) % s.eval_every == 0 or ep + 1 == s.episodes):
-            result, setup = _evaluate(cfg, network, record=False)
+    while learner.episode < s.episodes:
+        row = learner.run_episode()
+        ep = learner.episode
+        if s.eval_every and (ep % s.eval_every == 0 or ep == s.episodes):
+            result, setup = learner.evaluate()
             for i, c in enumerate(setup.cases):
-                end = result.phase_end_error_pct[:, i, 0]
-                for p in range(end.shape[0]):
-                    value = float(end[p])
-                    row[f"eval/{c.name}/phase{p + 1}_end_error_pct/{nominal.state_names[0]}"] = (
-                        value if math.isfinite(value) else math.nan
-                    )
+                for p, value in enumerate(result.phase_end_error_pct[:, i, 0].tolist()):
+                    row[f"eval/{c.name}/phase{p + 1}_end_error_pct/{nominal.state_names[0]}"] = value
         for tag, value in row.items():
-            history.setdefault(tag, []).append(value)
+            learner.history.setdefault(tag, []).append(value)
             if math.isfinite(value):
                 logger.record(tag, value)
-        logger.dump(ep + 1)
+        logger.dump(ep)
+        bar.update(1)
         bar.set_postfix(err=f"{row['learn/network_error_rel']:.3f}", units=int(row["learn/units"]))
-        if s.checkpoint_every and (ep + 1) % s.checkpoint_every == 0 and ep + 1 < s.episodes:
-            checkpoint(ep + 1)
+        if s.checkpoint_every and ep % s.checkpoint_every == 0 and ep < s.episodes:
+            checkpoint()
     bar.close()
+    control_steps, wall_s = learner.control_steps, learner.wall_s
 
     result, setup = _evaluate(cfg, network, record=True)
     names = [c.name for c in setup.cases]
-    probe_final = probe.measure(network)
+    probe_final = learner.probe.measure(network)
     metrics = {
         "experiment": str(cfg.experiment.name),
         "runs": case_metrics(result, names),
@@ -378,7 +422,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         plt.close(gfig)
     logger.close()
     if bool(cfg.output.checkpoint):
-        checkpoint(s.episodes)
+        checkpoint()
     write_json(out_dir / "metrics.json", metrics)
     log.info("\n%s", format_table(metrics["runs"], nominal.state_names))
     log.info("learning: %s", metrics["learning"])

@@ -1,0 +1,98 @@
+"""Learning while controlling (SPEC §2.6): the online loop, its metrics, resume and errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from conftest import compose_cfg, load_metrics
+
+from sdsnet.run import CheckpointError, train
+from sdsnet.run.online import make_learner
+
+TOY = "network._target_=toy_models.PolyInverse"
+SMALL = [
+    "experiment=learn_bioreactor",
+    TOY,
+    "experiment.train.episodes=4",
+    "experiment.train.batch=16",
+    "experiment.train.eval_every=2",
+    "experiment.train.checkpoint_every=2",
+    "experiment.train.progress=false",
+]
+
+
+def test_learning_loop_learns_and_sds_compensates(tmp_path):
+    """After a short online run the learned model is far better than before (probe error), SDS
+    with it reaches |e_c1| < 1 % at each phase end on the γ × 1.13 plant, static control does not."""
+    cfg = compose_cfg(SMALL, tmp_path)
+    before = make_learner(cfg)
+    err0 = before.probe.measure(before.network)["network_error_rel"]
+    metrics = train(cfg, tmp_path)
+    assert err0 == pytest.approx(1.0, abs=1e-9)  # an untrained model predicts u = 0
+    assert metrics["learning"]["network_error_rel"] < 0.6 * err0
+    fb = metrics["runs"]["learned_feedback"]["phase_end_error_pct"]
+    nofb = metrics["runs"]["learned_no_feedback"]["phase_end_error_pct"]
+    assert all(abs(p[0]) < 1.0 for p in fb)
+    assert all(abs(p[0]) > 5.0 for p in nofb)
+    assert metrics["learning"]["control_steps"] > 0
+    assert set(metrics["learning"]) >= {"control_steps", "wall_s", "units"}
+    on_disk = load_metrics(tmp_path / "metrics.json")
+    assert on_disk["runs"] == metrics["runs"]
+    ckpt = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    assert ckpt["train_state"]["episode"] == 4
+
+
+def test_resume_gives_the_uninterrupted_result(tmp_path):
+    full = train(compose_cfg(SMALL, tmp_path / "full"), tmp_path / "full")
+    part_cfg = compose_cfg([*SMALL, "experiment.train.episodes=2"], tmp_path / "part")
+    train(part_cfg, tmp_path / "part")
+    resumed = train(
+        compose_cfg([*SMALL, f"resume={tmp_path / 'part' / 'checkpoint.pt'}"], tmp_path / "res"), tmp_path / "res"
+    )
+    assert resumed["runs"] == full["runs"]
+    for key in ("control_steps", "network_error_rel", "sp_lambda_min", "units"):
+        assert resumed["learning"][key] == full["learning"][key]
+    a = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=True)
+    b = torch.load(tmp_path / "res" / "checkpoint.pt", weights_only=True)
+    for k, v in a["model_state"].items():
+        assert torch.equal(v, b["model_state"][k]), k
+    assert json.dumps(a["train_state"]["history"]["learn/network_error_rel"]) == json.dumps(
+        b["train_state"]["history"]["learn/network_error_rel"]
+    )
+
+
+def test_resume_from_another_network_or_a_tracking_run_is_a_clear_error(tmp_path):
+    train(compose_cfg([*SMALL, "experiment.train.episodes=1"], tmp_path / "a"), tmp_path / "a")
+    ckpt = tmp_path / "a" / "checkpoint.pt"
+    other = compose_cfg([*SMALL, "network._target_=sdsnet.models.AnalyticInverse", f"resume={ckpt}"], tmp_path)
+    with pytest.raises(CheckpointError, match="network"):
+        train(other, tmp_path / "b")
+    train(compose_cfg(["experiment=fig3"], tmp_path / "fig3"), tmp_path / "fig3")
+    with pytest.raises(CheckpointError, match="not from an online"):
+        train(compose_cfg([*SMALL, f"resume={tmp_path / 'fig3' / 'checkpoint.pt'}"], tmp_path), tmp_path / "c")
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("experiment.train.episodes=0", "experiment.train.episodes"),
+        ("experiment.train.batch=-1", "experiment.train.batch"),
+        ("experiment.train.exploration_noise=-0.1", "experiment.train.exploration_noise"),
+        ("experiment.train.pair_state=later", "experiment.train.pair_state"),
+        ("experiment.train.setpoint_low=[1.5,0.8]", "experiment.train.setpoint_low"),
+        ("experiment.train.babble_u_low=[0.1]", "experiment.train.babble_u_low"),
+        ("experiment.train.episode_s=0.5", "experiment.train.episode_s"),
+    ],
+)
+def test_bad_training_values_fail_before_learning(tmp_path, override, key):
+    with pytest.raises(ValueError, match=key.replace(".", r"\.")):
+        train(compose_cfg([*SMALL, override], tmp_path), tmp_path)
+    assert not (tmp_path / "checkpoint.pt").exists()
+
+
+def test_a_model_with_nothing_to_learn_is_refused(tmp_path):
+    cfg = compose_cfg(["experiment=learn_bioreactor", "network._target_=sdsnet.models.AnalyticInverse"], tmp_path)
+    with pytest.raises(ValueError, match="nothing to learn"):
+        train(cfg, tmp_path)
