@@ -31,6 +31,8 @@ experiment:
     eval_every: 4                    # Fig. 3 evaluation every N episodes (0: only at the end)
     checkpoint_every: 4
     grid_points: 9                   # probe grid per dimension for the network error and λ_min(D + Dᵀ)
+    probe_low: null                  # probe box (null: the set-point box, where the network controls)
+    probe_high: null
     progress: true
   # evaluation: the Fig. 3 protocol with the learned network
   q0: [0.0737, 0.8760]

@@ -56,6 +56,8 @@ class TrainSettings:
     eval_every: int = 5
     checkpoint_every: int = 5
     grid_points: int = 9
+    probe_low: list[float] | None = None
+    probe_high: list[float] | None = None
     progress: bool = True
 
     @classmethod
@@ -77,10 +79,15 @@ class TrainSettings:
             raise ValueError(f"experiment.train.exploration_noise={s.exploration_noise} must be >= 0")
         if s.pair_state not in PAIR_STATES:
             raise ValueError(f"experiment.train.pair_state={s.pair_state!r}; allowed: {list(PAIR_STATES)}")
+        if s.probe_low is None:
+            s.probe_low = list(s.setpoint_low)
+        if s.probe_high is None:
+            s.probe_high = list(s.setpoint_high)
         for lo_key, hi_key in (
             ("region_low", "region_high"),
             ("setpoint_low", "setpoint_high"),
             ("start_low", "start_high"),
+            ("probe_low", "probe_high"),
         ):
             lo = torch.tensor(getattr(s, lo_key), dtype=torch.float64)
             hi = torch.tensor(getattr(s, hi_key), dtype=torch.float64)
@@ -106,9 +113,10 @@ def _uniform(gen: torch.Generator, low: list[float], high: list[float], batch: i
 
 
 class Probe:
-    """A fixed grid over the operating region to measure the network against the analytic inverse.
+    """A fixed grid to measure the network against the analytic inverse of the nominal plant.
 
-    ``q`` spans ``grid_points`` per dimension of the region; ``qdot`` takes, at each grid point,
+    ``q`` spans ``grid_points`` per dimension of the probe box (default: the set-point box, where
+    the network has to control); ``qdot`` takes, at each grid point,
     the desired velocities towards a few set-points of the set-point box (the velocities SDS asks
     the model for). Reports the relative RMS error ``‖p − p_true‖ / ‖p_true‖`` and the smallest
     eigenvalue of ``D + Dᵀ`` over the grid.
@@ -117,7 +125,7 @@ class Probe:
     def __init__(self, plant: ControlAffinePlant, s: TrainSettings, field_gain: Tensor) -> None:
         axes = [
             torch.linspace(lo, hi, s.grid_points, dtype=plant.dtype, device=plant.device)
-            for lo, hi in zip(s.region_low, s.region_high)
+            for lo, hi in zip(s.probe_low, s.probe_high)
         ]
         grid = torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, plant.n)
         corners = (
