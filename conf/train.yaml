@@ -5,7 +5,7 @@ defaults:
   - network: analytic
   - controller: sds
   - perturbation: none
-  - experiment: fig3
+  - experiment: learn_bioreactor   # the main job: the PDA map learns online, then Fig. 3 on a γ × 1.13 plant
 
 seed: 0
 resume: null      # PATH of a checkpoint.pt: continue an online-learning run

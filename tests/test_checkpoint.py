@@ -21,7 +21,10 @@ def trained(tmp_path_factory):
 
 
 def _eval_cfg(checkpoint, extra: list[str] | None = None):
-    return compose_cfg([f"checkpoint={checkpoint}", *(extra or [])], config_name="evaluate")
+    extra = list(extra or [])
+    if not any(o.startswith("experiment=") for o in extra):
+        extra.append("experiment=fig3")  # the experiment the checkpoint was trained on
+    return compose_cfg([f"checkpoint={checkpoint}", *extra], config_name="evaluate")
 
 
 def test_checkpoint_loads_with_weights_only(trained):
@@ -140,3 +143,29 @@ def test_cli_evaluate_truncated_checkpoint(trained, tmp_path):
     assert len(lines) == 1, proc.stderr
     assert "checkpoint" in lines[0] and str(path) in lines[0]
     assert "Traceback" not in proc.stderr
+
+
+def test_cli_evaluate_without_experiment_reevaluates_the_checkpoints_run(trained, tmp_path):
+    """`evaluate.py checkpoint=X` alone runs the checkpoint's own experiment, perturbation and plant
+    (the default experiment of the config is the learning run), and reproduces it bit for bit."""
+    out, train_metrics = trained
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "scripts/evaluate.py",
+            f"checkpoint={out / 'checkpoint.pt'}",
+            f"hydra.run.dir={tmp_path}",
+            "output.tensorboard=false",
+            "output.figure=false",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    import json
+
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["experiment"] == "fig3"
+    assert metrics["runs"] == train_metrics["runs"]

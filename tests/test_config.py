@@ -9,9 +9,11 @@ import torch
 from conftest import CONFIG_OPTIONS, EXPERIMENTS, compose_cfg
 from hydra.utils import get_class
 
-from sdsnet.run import build
+from sdsnet.run import prepare
+from sdsnet.run.setup import Setup, is_learned
 
 DEFAULT_EXPERIMENT = "fig3"
+LEARNING_EXPERIMENT = "learn_bioreactor"
 
 
 def _experiment_for(group: str, option: str) -> str:
@@ -26,6 +28,8 @@ def _experiment_for(group: str, option: str) -> str:
             if compose_cfg([f"experiment={exp}"]).plant._target_ == target:
                 return exp
         pytest.fail(f"no shipped experiment uses plant={option}")
+    if group == "network" and is_learned(compose_cfg([f"network={option}"]).network):
+        return LEARNING_EXPERIMENT  # a learned network needs an experiment that learns it
     return DEFAULT_EXPERIMENT
 
 
@@ -41,7 +45,11 @@ def test_every_option_composes_and_builds(group_option):
     overrides = [f"experiment={experiment}"] if group != "experiment" else []
     overrides.append(f"{group}={option}")
     cfg = compose_cfg(overrides)
-    setup = build(cfg)
+    prepared = prepare(cfg)  # everything the experiment would run, built and validated
+    assert prepared is not None
+    if not isinstance(prepared, Setup):  # an experiment with its own runner
+        return
+    setup = prepared
     # the built objects are the configured ones, one episode per case
     assert isinstance(setup.nominal, get_class(cfg.plant._target_))
     assert isinstance(setup.controller, get_class(cfg.controller._target_))
@@ -54,14 +62,13 @@ def test_every_option_composes_and_builds(group_option):
 
 
 def test_every_experiment_builds_alone(experiment_name):
-    setup = build(compose_cfg([f"experiment={experiment_name}"]))
-    assert setup.cases
+    assert prepare(compose_cfg([f"experiment={experiment_name}"])) is not None
 
 
 def test_evaluate_config_composes():
     cfg = compose_cfg(["checkpoint=/nonexistent.pt"], config_name="evaluate")
     assert cfg.checkpoint == "/nonexistent.pt"
-    assert cfg.experiment.name == DEFAULT_EXPERIMENT
+    assert cfg.experiment.name == LEARNING_EXPERIMENT  # the main job's experiment is the default
 
 
 def test_misspelled_key_fails_at_compose():
@@ -98,13 +105,13 @@ BAD_VALUES = [
 def test_bad_value_raises_value_error_naming_key(overrides, key):
     cfg = compose_cfg(overrides)
     with pytest.raises(ValueError, match=key.replace(".", r"\.")):
-        build(cfg)
+        prepare(cfg)  # the default experiment (online learning) validates before it learns
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is available here")
 def test_cuda_absent_raises_value_error():
     with pytest.raises(ValueError, match="device"):
-        build(compose_cfg(["device=cuda"]))
+        prepare(compose_cfg(["device=cuda"]))
 
 
 def test_struct_mode_protects_config():

@@ -11,10 +11,10 @@ from conftest import compose_cfg, load_metrics
 from sdsnet.run import CheckpointError, train
 from sdsnet.run.online import make_learner
 
-TOY = "network._target_=toy_models.PolyInverse"
 SMALL = [
     "experiment=learn_bioreactor",
-    TOY,
+    "network=analytic",  # a config with only a _target_, replaced by the test model
+    "network._target_=toy_models.PolyInverse",
     "experiment.train.episodes=4",
     "experiment.train.batch=16",
     "experiment.train.eval_every=2",
@@ -93,6 +93,6 @@ def test_bad_training_values_fail_before_learning(tmp_path, override, key):
 
 
 def test_a_model_with_nothing_to_learn_is_refused(tmp_path):
-    cfg = compose_cfg(["experiment=learn_bioreactor", "network._target_=sdsnet.models.AnalyticInverse"], tmp_path)
+    cfg = compose_cfg(["experiment=learn_bioreactor", "network=analytic"], tmp_path)
     with pytest.raises(ValueError, match="nothing to learn"):
         train(cfg, tmp_path)

@@ -2,6 +2,7 @@
 # Seed paper Fig. 3, unconstrained reading (SPEC §1.6, decision 2): flows may go negative,
 # the approximate model has γ̃ = γ/1.13.
 defaults:
+  - override /network: analytic
   - override /perturbation: mismatch
 
 perturbation:

@@ -2,6 +2,7 @@
 # The discrete-time gain limit of SDS (SPEC §1.6, §2.2): Λ·Δt_c below ~1 is stable, Λ = 4
 # (Λ·Δt_c = 2) diverges. Approximate model γ̃ = γ/1.13, no clipping, the Fig. 3 protocol.
 defaults:
+  - override /network: analytic
   - override /perturbation: mismatch
 
 perturbation:

@@ -3,6 +3,7 @@
 # online from SDS-controlled action–response pairs on the nominal plant, then runs the Fig. 3
 # protocol on a plant whose γ is 13 % above the one it learnt on, with and without SDS feedback.
 defaults:
+  - override /network: pda
   - override /perturbation: mismatch
 
 perturbation:

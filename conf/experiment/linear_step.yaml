@@ -2,6 +2,7 @@
 # LinearPlant set-point steps with an input-gain mismatch (model A = 2 × true A, so D = I/2,
 # sign-proper): SDS removes the steady-state error the static controller leaves.
 defaults:
+  - override /network: analytic
   - override /plant: linear
   - override /perturbation: mismatch
 

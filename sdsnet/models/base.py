@@ -83,8 +83,10 @@ class LearnedInverse(InverseModel):
 
     ``update`` wraps ``learn``: it snapshots the state, and if the step left any tensor
     non-finite it restores the snapshot and counts the rejection (``self.rejected``).
-    All state lives in parameters and buffers; a model whose buffers change size (growing
-    networks) overrides ``_load_from_state_dict`` to resize them before loading.
+    All state lives in parameters and buffers (tensors only: no ``get_extra_state`` dicts, so that
+    ``update``'s snapshot and ``torch.load(weights_only=True)`` work); a model whose buffers change
+    size (growing networks) overrides ``_load_from_state_dict`` to resize them before loading. The
+    generator's current state is written with every ``state_dict``.
     """
 
     def __init__(
@@ -149,6 +151,10 @@ class LearnedInverse(InverseModel):
         self.updates += 1
         self.generator_state = self.generator.get_state().to(self.generator_state.device)
         return {**stats, "rejected": 0.0}
+
+    def _save_to_state_dict(self, destination, prefix, keep_vars):  # noqa: ANN001
+        self.generator_state = self.generator.get_state().to(self.generator_state.device)
+        super()._save_to_state_dict(destination, prefix, keep_vars)
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)

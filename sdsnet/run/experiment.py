@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import importlib
 import logging
 from pathlib import Path
 
 import matplotlib.pyplot as plt
 import torch
 from hydra.utils import get_method
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 import sdsnet
 from sdsnet.run.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
@@ -111,6 +112,25 @@ def train(cfg: DictConfig, out_dir: Path | str) -> dict:
     return run_tracking(cfg, out_dir)
 
 
+def prepare(cfg: DictConfig) -> object:
+    """Build and validate everything ``cfg`` would run, without running it.
+
+    The tracking experiment returns its ``Setup``; an experiment with a ``runner`` returns what the
+    runner module's ``prepare(cfg)`` returns (every runner module defines one).
+    """
+    runner = cfg.experiment.get("runner")
+    if not runner:
+        return build(cfg)
+    module_name = str(runner).rsplit(".", 1)[0]
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise ValueError(f"experiment.runner={runner!r} cannot be imported: {exc}") from exc
+    if not hasattr(module, "prepare"):
+        raise ValueError(f"experiment.runner={runner!r}: module {module_name} defines no prepare(cfg)")
+    return module.prepare(cfg)
+
+
 def run_tracking(cfg: DictConfig, out_dir: Path | str) -> dict:
     """The tracking experiment (Fig. 3 protocol): one batched rollout over the experiment's cases.
 
@@ -133,11 +153,43 @@ def run_tracking(cfg: DictConfig, out_dir: Path | str) -> dict:
     return metrics
 
 
+PROTOCOL_GROUPS = ("experiment", "perturbation", "plant", "sim")
+
+
+def _with_checkpoint_protocol(cfg: DictConfig, saved: dict) -> DictConfig:
+    """Under a Hydra run without ``experiment=`` on the command line: the checkpoint's experiment,
+    perturbation, plant and simulation settings, then the command line's overrides of their keys."""
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    if not HydraConfig.initialized():
+        return cfg
+    task = list(HydraConfig.get().overrides.task)
+    overrides = OverridesParser.create().parse_overrides(task)
+    keys = {o.key_or_group for o in overrides}
+    if "experiment" in keys:
+        return cfg
+    groups = [o.key_or_group for o in overrides if o.key_or_group in PROTOCOL_GROUPS[1:]]
+    if groups:
+        raise ValueError(f"choosing {groups[0]}=... for an evaluation needs experiment=... too")
+    merged = cfg.copy()
+    with open_dict(merged):
+        for g in PROTOCOL_GROUPS:
+            if g in saved:
+                merged[g] = saved[g]  # replaced whole, not merged
+    for o in overrides:
+        if o.key_or_group.split(".", 1)[0] in PROTOCOL_GROUPS:
+            OmegaConf.update(merged, o.key_or_group, o.value(), force_add=True)
+    return merged
+
+
 def evaluate(cfg: DictConfig, out_dir: Path | str) -> dict:
     """Rebuild the network and controller from ``cfg.checkpoint`` and run ``cfg.experiment`` with them.
 
-    The plant, perturbation and experiment come from ``cfg``; the network's tensors and the
-    controller's config come from the checkpoint (episodes start with w = 0).
+    The network's tensors and the controller's config come from the checkpoint (episodes start
+    with w = 0). The plant, perturbation, simulation and experiment come from ``cfg`` — except on
+    the command line without ``experiment=``: then they are the checkpoint's own (the run is
+    re-evaluated as it was trained), with the command line's ``key=value`` overrides of them applied.
     """
     out_dir = Path(out_dir)
     if OmegaConf.is_missing(cfg, "checkpoint") or not cfg.checkpoint:
@@ -146,6 +198,7 @@ def evaluate(cfg: DictConfig, out_dir: Path | str) -> dict:
     saved = ckpt["config"]
     if not isinstance(saved, dict) or "network" not in saved or "controller" not in saved or "plant" not in saved:
         raise CheckpointError(f"checkpoint {cfg.checkpoint} has no network/controller/plant config")
+    cfg = _with_checkpoint_protocol(cfg, saved)
     if saved["plant"].get("_target_") != cfg.plant._target_:
         raise CheckpointError(
             f"checkpoint {cfg.checkpoint} was made for plant {saved['plant'].get('_target_')}, "

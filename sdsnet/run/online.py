@@ -315,6 +315,9 @@ def make_learner(cfg: DictConfig) -> OnlineLearner:
     return OnlineLearner(cfg, nominal, network, s)
 
 
+prepare = make_learner  # what sdsnet.run.prepare(cfg) calls for this runner
+
+
 def run(cfg: DictConfig, out_dir: Path) -> dict:
     """Learn online, evaluating and checkpointing periodically, then evaluate on the Fig. 3 protocol.
 

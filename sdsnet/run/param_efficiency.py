@@ -53,17 +53,15 @@ def units_for(rows: list[dict], column: str, precision: float) -> int | None:
     return min(ok) if ok else None
 
 
-def run(cfg: DictConfig, out_dir: Path) -> dict:
-    """Sweep ``experiment.sweep`` (``{network: {key, values, overrides}}``); write table, plot, metrics."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+def prepare(cfg: DictConfig) -> list[tuple[str, object, object]]:
+    """Validate the sweep and build one learner per (network, size), before any learning."""
     sweep = OmegaConf.to_container(cfg.experiment.sweep, resolve=True)
     precision = float(cfg.experiment.precision_pct)
     if not precision > 0:
         raise ValueError(f"experiment.precision_pct={precision} must be > 0")
     if not isinstance(sweep, dict) or not sweep:
         raise ValueError("experiment.sweep: needs {network: {key: ..., values: [...]}} entries")
-    jobs = []
+    learners = []
     for name, spec in sweep.items():
         unknown = sorted(set(spec) - {"key", "values", "overrides"})
         if unknown:
@@ -71,16 +69,21 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         if not spec.get("values"):
             raise ValueError(f"experiment.sweep.{name}.values: needs at least one value")
         for value in spec["values"]:
-            jobs.append((name, value, network_config(name, spec.get("key", "units"), value, spec.get("overrides"))))
-    # build every learner first, so that a bad value fails before any learning
-    learners = []
-    for name, value, net_cfg in jobs:
-        job_cfg = cfg.copy()
-        with open_dict(job_cfg):
-            job_cfg.network = net_cfg
-            job_cfg.experiment.train.progress = False
-        learners.append((name, value, make_learner(job_cfg)))
+            job_cfg = cfg.copy()
+            with open_dict(job_cfg):
+                job_cfg.network = network_config(name, spec.get("key", "units"), value, spec.get("overrides"))
+                job_cfg.experiment.train.progress = False
+            learners.append((name, value, make_learner(job_cfg)))
+    return learners
 
+
+def run(cfg: DictConfig, out_dir: Path) -> dict:
+    """Sweep ``experiment.sweep`` (``{network: {key, values, overrides}}``); write table, plot, metrics."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    learners = prepare(cfg)  # a bad value fails here, before any learning
+    sweep = OmegaConf.to_container(cfg.experiment.sweep, resolve=True)
+    precision = float(cfg.experiment.precision_pct)
     (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     logger = RunLogger(out_dir / "tensorboard", enabled=bool(cfg.output.tensorboard))
     logger.text("config", "```yaml\n" + OmegaConf.to_yaml(cfg, resolve=True) + "\n```")

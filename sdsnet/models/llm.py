@@ -1,0 +1,202 @@
+"""Local linear maps (Ritter, Martinetz & Schulten; SPEC §4.2) on a lattice or a neural-gas graph."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from sdsnet.models.base import LearnedInverse
+
+TOPOLOGIES = ("lattice", "graph")
+CHUNK_ELEMENTS = 1 << 20  # learn() handles (samples × nodes) in chunks of about this many pairs
+
+
+def _check(ok: bool, key: str, value: object, allowed: str) -> None:
+    if not ok:
+        raise ValueError(f"network.{key}={value!r} is out of range; allowed: {allowed}")
+
+
+class LLMInverse(LearnedInverse):
+    """Local linear maps: node r holds a prototype ``w_r``, an output ``y_r`` and Jacobians (SPEC §4.2).
+
+    The location is ``x = normalise_q(q)`` (affine input, dim = n) or ``features_input(q, q̇)``
+    (generic, dim = 2n), clamped to [0, 1]^dim. With the winner ``s = argmin_r ‖x − w_r‖``:
+
+    * affine: ``u = y_s + A_s (x − w_s) + P_s q̇/qdot_scale`` (``A: (m, n)``, ``P: (m, n)``; q̇ unclamped);
+    * generic: ``u = y_s + A_s (x − w_s)`` (``A: (m, 2n)``).
+
+    ``topology="lattice"``: ``k = round(units^{1/dim})`` nodes per dimension on a grid over the
+    region (``num_units() = k^dim``), neighbourhood ``h_rs = exp(−‖g_r − g_s‖²/2σ²)`` with
+    ``g`` the integer lattice coordinates; ``"graph"``: ``units`` nodes at seeded random places,
+    neural-gas neighbourhood ``h_r = exp(−rank_r(x)/σ)`` (rank 0 = winner).
+
+    One ``learn`` call is one batch step of the Kohonen / Widrow–Hoff rules, annealed over
+    ``t_max`` calls as ``a(t) = a_i (a_f/a_i)^{min(t, t_max)/t_max}`` for ε (``eps_i → eps_f``),
+    ε' (``eps_out_i → eps_out_f``) and σ (``sigma_i → sigma_f``):
+
+    * every node's correction is summed over the batch, weighted by ``h``, and divided by
+      ``max(1, Σ_b h_rb)`` (a node many samples pull at moves to their weighted mean, a node barely
+      in any neighbourhood moves as in the sequential rule);
+    * prototypes: ``Δw_r ∝ ε h (x − w_r)``, and ``y_r += A_r Δw_r`` so the map stays put where the
+      node moved;
+    * outputs: one normalised LMS step on the node's local model ``θ_r = [y_r, ρA_r, P_r]`` with the
+      regressor ``z = [1, (x − w_r)/ρ, q̇/qdot_scale]``: ``Δθ_r ∝ ε' h e_r zᵀ/‖z‖²``,
+      ``e_r = u − y_r − A_r(x − w_r) − P_r q̇/qdot_scale`` (ρ = the lattice spacing, so the local
+      offsets are of order one).
+    """
+
+    def __init__(
+        self,
+        n: int,
+        m: int,
+        region_low: list[float] | tuple[float, ...],
+        region_high: list[float] | tuple[float, ...],
+        input: str = "affine",
+        seed: int = 0,
+        qdot_scale: float | list[float] = 1.0,
+        *,
+        units: int = 64,
+        topology: str = "lattice",
+        eps_i: float = 0.5,
+        eps_f: float = 0.01,
+        eps_out_i: float = 0.9,
+        eps_out_f: float = 0.2,
+        sigma_i: float = 1.0,
+        sigma_f: float = 0.1,
+        t_max: int = 1000,
+    ) -> None:
+        super().__init__(n, m, region_low, region_high, input=input, seed=seed, qdot_scale=qdot_scale)
+        _check(isinstance(units, int) and units >= 1, "units", units, "an integer >= 1")
+        _check(topology in TOPOLOGIES, "topology", topology, f"one of {list(TOPOLOGIES)}")
+        for key, value in (("eps_i", eps_i), ("eps_f", eps_f)):
+            _check(0 < value <= 1, key, value, "(0, 1]")
+        for key, value in (("eps_out_i", eps_out_i), ("eps_out_f", eps_out_f)):
+            _check(0 < value < 2, key, value, "(0, 2) (normalised LMS)")
+        for key, value in (("sigma_i", sigma_i), ("sigma_f", sigma_f)):
+            _check(0 < value < math.inf, key, value, "a finite value > 0")
+        _check(isinstance(t_max, int) and t_max >= 1, "t_max", t_max, "an integer >= 1")
+        self.dim = self.n if self.input == "affine" else 2 * self.n
+        self.topology = topology
+        self.schedule = {
+            "eps": (float(eps_i), float(eps_f)),
+            "eps_out": (float(eps_out_i), float(eps_out_f)),
+            "sigma": (float(sigma_i), float(sigma_f)),
+        }
+        self.t_max = t_max
+        f64 = torch.float64
+        if topology == "lattice":
+            k = max(1, round(units ** (1.0 / self.dim)))
+            axis = torch.arange(k, dtype=f64)
+            lattice = torch.stack(torch.meshgrid(*([axis] * self.dim), indexing="ij"), dim=-1).reshape(-1, self.dim)
+            prototypes = lattice / (k - 1) if k > 1 else torch.full_like(lattice, 0.5)
+            self.rho = 1.0 / (k - 1) if k > 1 else 1.0
+        else:
+            lattice = torch.zeros(units, 0, dtype=f64)
+            prototypes = torch.rand(units, self.dim, generator=self.generator, dtype=f64)
+            self.rho = units ** (-1.0 / self.dim)
+        count = prototypes.shape[0]
+        self.p_dim = 1 + self.dim + (self.n if self.input == "affine" else 0)
+        self.register_buffer("lattice", lattice)  # (N, dim) integer coordinates (lattice) or (N, 0)
+        self.register_buffer("prototypes", prototypes)  # w: (N, dim), normalised coordinates
+        # θ_r = [y_r, ρ A_r, P_r]: (N, m, p), p = 1 + dim (+ n for affine input)
+        self.register_buffer("theta", torch.zeros(count, self.m, self.p_dim, dtype=f64))
+        self.register_buffer("hits", torch.zeros(count, dtype=f64))  # samples won by each node
+        self.register_buffer("steps", torch.zeros((), dtype=torch.long))  # learn calls so far (annealing)
+        self.generator_state = self.generator.get_state()  # the base records it only after an update
+
+    def num_units(self) -> int:
+        return int(self.prototypes.shape[0])
+
+    def rate(self, name: str) -> float:
+        """The annealed value of ``"eps"``, ``"eps_out"`` or ``"sigma"`` at the current step."""
+        start, end = self.schedule[name]
+        frac = min(int(self.steps), self.t_max) / self.t_max
+        return start * (end / start) ** frac
+
+    # ----------------------------------------------------------------------------- lookup
+    def _location(self, q: Tensor, qdot: Tensor) -> Tensor:
+        x = self.normalise_q(q) if self.input == "affine" else self.features_input(q, qdot)
+        return x.clamp(0.0, 1.0)
+
+    def _regressor(self, x: Tensor, qdot: Tensor, nodes: Tensor | None = None) -> Tensor:
+        """``z = [1, (x − w_r)/ρ, q̇/qdot_scale]`` for each sample and node: ``(B, N, p)`` (``nodes=None``)
+        or for one node per sample: ``(B, p)`` (``nodes: (B,)``)."""
+        w = self.prototypes if nodes is None else self.prototypes[nodes]
+        rel = (x[:, None, :] - w[None]) if nodes is None else (x - w)
+        parts = [torch.ones_like(rel[..., :1]), rel / self.rho]
+        if self.input == "affine":
+            qn = qdot / self.qdot_scale
+            parts.append(qn[:, None, :].expand(-1, rel.shape[1], -1) if nodes is None else qn)
+        return torch.cat(parts, dim=-1)
+
+    def _distances(self, x: Tensor) -> Tensor:
+        return (x[:, None, :] - self.prototypes[None]).pow(2).sum(-1)  # (B, N)
+
+    def forward(self, q: Tensor, qdot: Tensor) -> Tensor:
+        x = self._location(q, qdot)
+        winner = self._distances(x).argmin(-1)
+        z = self._regressor(x, qdot, winner)
+        return torch.einsum("bmp,bp->bm", self.theta[winner], z)
+
+    # ----------------------------------------------------------------------------- learning
+    def _neighbourhood(self, dist: Tensor, winner: Tensor, sigma: float) -> Tensor:
+        """``h: (B, N)``: lattice Gaussian around the winner, or neural-gas rank decay."""
+        if self.topology == "lattice":
+            g2 = (self.lattice[winner][:, None, :] - self.lattice[None]).pow(2).sum(-1)
+            return torch.exp(-g2 / (2.0 * sigma**2))
+        rank = dist.argsort(-1).argsort(-1).to(dist.dtype)
+        return torch.exp(-rank / sigma)
+
+    def learn(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
+        """One step from the pairs whose location lies in the region box (clamping the others would
+        credit their actions to the boundary units); ``loss`` covers the whole batch, ``outside`` is
+        the fraction of pairs left out."""
+        x = self.normalise_q(q) if self.input == "affine" else self.features_input(q, qdot)
+        inside = ((x >= 0) & (x <= 1)).all(-1)
+        if bool(inside.all()):
+            return {**self._step(q, qdot, u), "outside": 0.0}
+        with torch.no_grad():
+            loss = float((self(q, qdot) - u).pow(2).mean())
+        stats = self._step(q[inside], qdot[inside], u[inside]) if bool(inside.any()) else {}
+        return {**stats, "loss": loss, "outside": 1.0 - float(inside.to(u.dtype).mean())}
+
+    def _step(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
+        eps, eps_out, sigma = self.rate("eps"), self.rate("eps_out"), self.rate("sigma")
+        x = self._location(q, qdot)
+        count = self.num_units()
+        weight = torch.zeros(count, dtype=u.dtype, device=u.device)  # Σ_b h_rb
+        pull = torch.zeros_like(self.prototypes)  # Σ_b h_rb (x_b − w_r)
+        correction = torch.zeros_like(self.theta)  # Σ_b h_rb e_rb z_rbᵀ/‖z_rb‖²
+        sq_err = torch.zeros((), dtype=u.dtype, device=u.device)
+        rows = max(1, CHUNK_ELEMENTS // count)
+        for start in range(0, x.shape[0], rows):
+            sl = slice(start, start + rows)
+            xb, qdb, ub = x[sl], qdot[sl], u[sl]
+            dist = self._distances(xb)
+            winner = dist.argmin(-1)
+            h = self._neighbourhood(dist, winner, sigma)
+            z = self._regressor(xb, qdb)  # (b, N, p)
+            err = ub[:, None, :] - torch.einsum("nmp,bnp->bnm", self.theta, z)  # every node's local error
+            sq_err = sq_err + err.gather(1, winner[:, None, None].expand(-1, 1, self.m)).pow(2).sum()
+            weight += h.sum(0)
+            pull += h.T @ xb - h.sum(0)[:, None] * self.prototypes
+            scaled = (h[..., None] * err) / z.pow(2).sum(-1, keepdim=True)  # (b, N, m)
+            correction += torch.einsum("bnm,bnp->nmp", scaled, z)
+            self.hits.index_add_(0, winner, torch.ones_like(winner, dtype=self.hits.dtype))
+        norm = weight.clamp(min=1.0)
+        self.theta.add_(correction * (eps_out / norm)[:, None, None])
+        move = pull * (eps / norm)[:, None]
+        # keep the local map continuous where the prototype moved: y_r += A_r Δw_r
+        self.theta[:, :, 0] += torch.einsum("nmd,nd->nm", self.theta[:, :, 1 : 1 + self.dim], move / self.rho)
+        self.prototypes.add_(move)
+        self.steps += 1
+        return {"loss": float(sq_err) / u.numel(), "eps": eps, "eps_out": eps_out, "sigma": sigma}
+
+    def coverage(self, q: Tensor) -> Tensor:
+        """``max_r v_r exp(−‖q̂ − w_r‖²/2ρ²)`` over the q-part of the prototypes (q̂ unclamped),
+        ``v_r = 1 − exp(−hits_r)``: ``(B,)`` in [0, 1]."""
+        qn = self.normalise_q(q)
+        d2 = (qn[:, None, :] - self.prototypes[None, :, : self.n]).pow(2).sum(-1)
+        return (torch.exp(-d2 / (2.0 * self.rho**2)) * (1.0 - torch.exp(-self.hits))).amax(-1)

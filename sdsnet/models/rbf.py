@@ -1,0 +1,231 @@
+"""Normalised Gaussian RBF inverse model (SPEC §4.4), learnt online by recursive least squares or NLMS."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from sdsnet.models.base import LearnedInverse
+
+CENTRE_KINDS = ("grid", "data")
+UPDATE_KINDS = ("rls", "lms")
+LOCAL_KINDS = ("linear", "constant")
+MAX_RLS_FEATURES = 8192  # the normal-equation matrix is F × F
+CHUNK_ROWS = 4096  # learn() builds the (rows, F) feature matrix in chunks of this many samples
+
+
+def _check(ok: bool, key: str, value: object, allowed: str) -> None:
+    if not ok:
+        raise ValueError(f"network.{key}={value!r} is out of range; allowed: {allowed}")
+
+
+class RBFInverse(LearnedInverse):
+    """Normalised Gaussian RBF network ``u = Σ_i φ̄_i(x) W_i z_i`` (Moody & Darken; SPEC §4.4).
+
+    ``φ_i(x) = exp(−‖x − c_i‖²/2σ_i²)``, ``φ̄_i = φ_i / Σ_j φ_j`` (a softmax, so it never
+    underflows to 0/0). The location ``x`` is clamped to the region box before lookup.
+
+    * ``input="affine"``: ``x = normalise_q(q)`` (n dims) and ``z = [q̇/qdot_scale, 1]``, so
+      ``u = Σ_i φ̄_i(q) (P_i q̇ + s_i)``; q̇ itself is not clamped (the output stays linear in q̇).
+    * ``input="generic"``: ``x = features_input(q, q̇)`` (2n dims), ``z_i = [(x − c_i)/σ_i, 1]``
+      (``local="linear"``) or ``z = [1]`` (``local="constant"``, the classic normalised RBF).
+
+    The output is linear in the weights ``W: (m, F)`` with ``F = N·dim(z)``, features
+    ``Φ = φ̄ ⊗ z``. ``update="rls"`` solves the exponentially weighted least squares
+    ``(λ-weighted ΦᵀΦ + ridge·I) Wᵀ = λ-weighted ΦᵀU`` by a Cholesky factorisation after every
+    ``learn`` call (a larger ridge is tried if the factorisation fails); ``update="lms"`` takes one
+    normalised LMS step ``W += lr · mean_b e_b Φ_bᵀ/‖Φ_b‖²``.
+
+    Hyper-parameters: ``units`` (total centres; with ``centres="grid"`` ``k = round(units^{1/dim})``
+    per dimension and ``num_units() = k^dim``); ``centres`` (``"grid"`` over the region, or ``"data"``:
+    k-means on the first ``learn`` batch, ``kmeans_iters`` Lloyd iterations seeded by
+    ``self.generator``); ``overlap`` (σ = overlap × grid spacing, or × the mean distance to the two
+    nearest centres); ``update``; ``lr`` (NLMS step, in (0, 2)); ``forgetting`` (RLS λ per learn call,
+    in (0, 1]); ``ridge`` (> 0); ``local``.
+    """
+
+    def __init__(
+        self,
+        n: int,
+        m: int,
+        region_low: list[float] | tuple[float, ...],
+        region_high: list[float] | tuple[float, ...],
+        input: str = "affine",
+        seed: int = 0,
+        qdot_scale: float | list[float] = 1.0,
+        *,
+        units: int = 64,
+        centres: str = "grid",
+        overlap: float = 1.0,
+        update: str = "rls",
+        lr: float = 0.5,
+        forgetting: float = 1.0,
+        ridge: float = 1e-2,
+        local: str = "linear",
+        kmeans_iters: int = 10,
+    ) -> None:
+        super().__init__(n, m, region_low, region_high, input=input, seed=seed, qdot_scale=qdot_scale)
+        _check(isinstance(units, int) and units >= 1, "units", units, "an integer >= 1")
+        _check(centres in CENTRE_KINDS, "centres", centres, f"one of {list(CENTRE_KINDS)}")
+        _check(overlap > 0 and math.isfinite(overlap), "overlap", overlap, "a finite value > 0")
+        _check(update in UPDATE_KINDS, "update", update, f"one of {list(UPDATE_KINDS)}")
+        _check(0 < lr < 2, "lr", lr, "(0, 2) (normalised LMS)")
+        _check(0 < forgetting <= 1, "forgetting", forgetting, "(0, 1]")
+        _check(ridge > 0 and math.isfinite(ridge), "ridge", ridge, "a finite value > 0")
+        _check(local in LOCAL_KINDS, "local", local, f"one of {list(LOCAL_KINDS)}")
+        _check(isinstance(kmeans_iters, int) and kmeans_iters >= 0, "kmeans_iters", kmeans_iters, "an integer >= 0")
+        self.dim = self.n if self.input == "affine" else 2 * self.n
+        self.centres_kind, self.update_kind, self.local = centres, update, local
+        self.overlap, self.lr, self.forgetting, self.ridge = float(overlap), float(lr), float(forgetting), float(ridge)
+        self.kmeans_iters = kmeans_iters
+        f64 = torch.float64
+        if centres == "grid":
+            k = max(1, round(units ** (1.0 / self.dim)))
+            axis = torch.linspace(0.0, 1.0, k, dtype=f64) if k > 1 else torch.full((1,), 0.5, dtype=f64)
+            grid = torch.stack(torch.meshgrid(*([axis] * self.dim), indexing="ij"), dim=-1).reshape(-1, self.dim)
+            spacing = 1.0 / (k - 1) if k > 1 else 1.0
+            sigma = torch.full((grid.shape[0],), self.overlap * spacing, dtype=f64)
+        else:  # placeholder centres until the first batch arrives
+            grid = torch.rand(units, self.dim, generator=self.generator, dtype=f64)
+            sigma = self._data_sigma(grid)
+        n_units = grid.shape[0]
+        self.z_dim = self.n + 1 if self.input == "affine" else (self.dim + 1 if local == "linear" else 1)
+        self.features = n_units * self.z_dim
+        if update == "rls" and self.features > MAX_RLS_FEATURES:
+            raise ValueError(
+                f"network.units={units}: RLS over {self.features} features (> {MAX_RLS_FEATURES}) is too large; "
+                "use fewer units or network.update=lms"
+            )
+        self.register_buffer("centres", grid)  # (N, dim) in normalised coordinates
+        self.register_buffer("sigma", sigma)  # (N,)
+        self.register_buffer("mass", torch.zeros(n_units, dtype=f64))  # activation mass of the data seen
+        self.register_buffer("initialised", torch.tensor(centres == "grid"))
+        self.register_buffer("weight", torch.zeros(self.m, self.features, dtype=f64))  # W: (m, F)
+        if update == "rls":
+            self.register_buffer("gram", torch.zeros(self.features, self.features, dtype=f64))  # Σ λ ΦᵀΦ
+            self.register_buffer("moment", torch.zeros(self.features, self.m, dtype=f64))  # Σ λ ΦᵀU
+        self.generator_state = self.generator.get_state()  # the base records it only after an update
+
+    # ----------------------------------------------------------------------------- features
+    def num_units(self) -> int:
+        return int(self.centres.shape[0])
+
+    def _data_sigma(self, centres: Tensor) -> Tensor:
+        """σ_i = overlap × mean distance of centre i to its (up to) two nearest other centres."""
+        count = centres.shape[0]
+        if count == 1:
+            return torch.full((1,), self.overlap, dtype=centres.dtype, device=centres.device)
+        d2 = (centres[:, None, :] - centres[None, :, :]).pow(2).sum(-1)
+        d2.fill_diagonal_(float("inf"))
+        nearest = d2.topk(min(2, count - 1), dim=1, largest=False).values.sqrt().mean(1)
+        return (self.overlap * nearest).clamp(min=1e-3)
+
+    def _location(self, q: Tensor, qdot: Tensor) -> Tensor:
+        x = self.normalise_q(q) if self.input == "affine" else self.features_input(q, qdot)
+        return x.clamp(0.0, 1.0)
+
+    def _activation(self, x: Tensor) -> Tensor:
+        """Normalised activations ``φ̄: (B, N)``."""
+        d2 = (x[:, None, :] - self.centres[None]).pow(2).sum(-1)
+        return torch.softmax(-d2 / (2.0 * self.sigma.pow(2)), dim=-1)
+
+    def _features(self, q: Tensor, qdot: Tensor) -> tuple[Tensor, Tensor]:
+        """``(Φ: (B, F), φ̄: (B, N))``."""
+        x = self._location(q, qdot)
+        act = self._activation(x)
+        if self.input == "affine":
+            z = torch.cat((qdot / self.qdot_scale, torch.ones_like(qdot[:, :1])), dim=-1)
+            phi = act[:, :, None] * z[:, None, :]
+        elif self.local == "linear":
+            rel = (x[:, None, :] - self.centres[None]) / self.sigma[None, :, None]
+            phi = act[:, :, None] * torch.cat((rel, torch.ones_like(rel[..., :1])), dim=-1)
+        else:
+            phi = act[:, :, None]
+        return phi.reshape(x.shape[0], self.features), act
+
+    def forward(self, q: Tensor, qdot: Tensor) -> Tensor:
+        phi, _ = self._features(q, qdot)
+        return phi @ self.weight.T
+
+    # ----------------------------------------------------------------------------- learning
+    def _init_centres(self, x: Tensor) -> None:
+        """k-means (``kmeans_iters`` Lloyd steps) of the first batch's locations ``x: (B, dim)``."""
+        count = self.centres.shape[0]
+        order = torch.randperm(x.shape[0], generator=self.generator)[:count].to(x.device)
+        centres = x[order]
+        if centres.shape[0] < count:  # fewer samples than centres: fill with uniform points
+            extra = torch.rand(count - centres.shape[0], self.dim, generator=self.generator, dtype=torch.float64)
+            centres = torch.cat((centres, extra.to(device=x.device, dtype=x.dtype)))
+        for _ in range(self.kmeans_iters):
+            nearest = (x[:, None, :] - centres[None]).pow(2).sum(-1).argmin(1)
+            total = torch.zeros_like(centres).index_add_(0, nearest, x)
+            hits = torch.zeros(count, dtype=x.dtype, device=x.device).index_add_(0, nearest, torch.ones_like(x[:, 0]))
+            centres = torch.where(hits[:, None] > 0, total / hits.clamp(min=1)[:, None], centres)
+        self.centres.copy_(centres)
+        self.sigma.copy_(self._data_sigma(centres))
+        self.initialised.fill_(True)
+        self.generator_state = self.generator.get_state().to(self.generator_state.device)
+
+    def _solve(self) -> None:
+        """``W = (gram + ridge I)⁻¹ moment``; raises the ridge tenfold (up to 8 times) if Cholesky fails."""
+        eye = torch.eye(self.features, dtype=self.gram.dtype, device=self.gram.device)
+        jitter = self.ridge
+        floor = torch.finfo(self.gram.dtype).eps * float(self.gram.diagonal().abs().max())
+        for _ in range(8):
+            chol, info = torch.linalg.cholesky_ex(self.gram + max(jitter, floor) * eye)
+            if int(info) == 0:
+                self.weight.copy_(torch.cholesky_solve(self.moment, chol).T)
+                return
+            jitter *= 10.0
+            floor *= 10.0
+        # every factorisation failed (e.g. non-finite statistics): keep the previous weights
+
+    def learn(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
+        """One step from the pairs whose location lies in the region box (clamping the others would
+        credit their actions to the boundary units); ``loss`` covers the whole batch, ``outside`` is
+        the fraction of pairs left out."""
+        x = self.normalise_q(q) if self.input == "affine" else self.features_input(q, qdot)
+        inside = ((x >= 0) & (x <= 1)).all(-1)
+        if bool(inside.all()):
+            return {**self._step(q, qdot, u), "outside": 0.0}
+        with torch.no_grad():
+            loss = float((self(q, qdot) - u).pow(2).mean())
+        stats = self._step(q[inside], qdot[inside], u[inside]) if bool(inside.any()) else {}
+        return {**stats, "loss": loss, "outside": 1.0 - float(inside.to(u.dtype).mean())}
+
+    def _step(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
+        if not bool(self.initialised):
+            self._init_centres(self._location(q, qdot))
+        sq_err = torch.zeros((), dtype=u.dtype, device=u.device)
+        step = torch.zeros_like(self.weight)
+        if self.update_kind == "rls":
+            self.gram.mul_(self.forgetting)
+            self.moment.mul_(self.forgetting)
+        self.mass.mul_(self.forgetting)
+        for start in range(0, q.shape[0], CHUNK_ROWS):
+            rows = slice(start, start + CHUNK_ROWS)
+            phi, act = self._features(q[rows], qdot[rows])
+            err = u[rows] - phi @ self.weight.T
+            sq_err = sq_err + err.pow(2).sum()
+            self.mass.add_(act.sum(0))
+            if self.update_kind == "rls":
+                self.gram.addmm_(phi.T, phi)
+                self.moment.addmm_(phi.T, u[rows])
+            else:
+                norm = phi.pow(2).sum(-1, keepdim=True)  # ≥ 1/N (the z's constant 1)
+                step.addmm_((err / norm).T, phi, alpha=self.lr / q.shape[0])
+        if self.update_kind == "rls":
+            self._solve()
+        else:
+            self.weight.add_(step)
+        return {"loss": float(sq_err) / u.numel()}
+
+    def coverage(self, q: Tensor) -> Tensor:
+        """``max_i v_i exp(−‖q̂ − c_i‖²/2σ_i²)`` over the q-part of the centres, q̂ unclamped,
+        ``v_i = 1 − exp(−mass_i)`` the share of data unit i has seen: ``(B,)`` in [0, 1]."""
+        qn = self.normalise_q(q)
+        d2 = (qn[:, None, :] - self.centres[None, :, : self.n]).pow(2).sum(-1)
+        near = torch.exp(-d2 / (2.0 * self.sigma.pow(2)))
+        return (near * (1.0 - torch.exp(-self.mass))).amax(-1)

@@ -1,0 +1,146 @@
+"""Payload events: an object grasped at one time and released at another, unknown to the model."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+
+from sdsnet.models.analytic import AnalyticInverse
+from sdsnet.models.base import InverseModel
+from sdsnet.plants.base import ControlAffinePlant
+
+_EPS = 1e-9  # control instants k·Δt_c are compared with event times to this tolerance (s)
+
+
+def _per_element(value: float | Sequence[float | None] | None, key: str, fill: float) -> Tensor:
+    if value is None:
+        value = fill
+    elif isinstance(value, Sequence):
+        value = [fill if v is None else v for v in value]
+    t = torch.as_tensor(value, dtype=torch.float64)
+    if t.dim() > 1:
+        raise ValueError(f"{key}={t.tolist()} must be a number or one number per episode")
+    return t
+
+
+class PayloadEvents:
+    """A point payload of ``mass`` kg added to the true plant's ``payload`` parameter from
+    ``grasp_s`` until ``release_s`` (seconds from the episode start; ``release_s=None``: held to the
+    end). Each of the three may be one value per batch element. The model is never told: the
+    events reach the plant only through the rollout's ``plant_schedule`` hook, at control instants.
+
+    The constructor rejects a negative mass; ``validate(plant, episode_s, batch)`` raises
+    ``ValueError`` naming the key for an event outside the episode ``[0, episode_s]``, a release
+    before the grasp, a plant without a ``payload`` parameter, or a per-element value whose length
+    is not the batch size.
+    """
+
+    def __init__(
+        self,
+        mass: float | Sequence[float] = 2.0,
+        grasp_s: float | Sequence[float] = 2.0,
+        release_s: float | Sequence[float] | None = 4.0,
+        key: str = "experiment.payload",
+    ) -> None:
+        self.key = key
+        self.mass = _per_element(mass, f"{key}.mass", 0.0)
+        self.grasp_s = _per_element(grasp_s, f"{key}.grasp_s", 0.0)
+        self.release_s = _per_element(release_s, f"{key}.release_s", math.inf)
+        if not bool(torch.isfinite(self.mass).all()) or bool((self.mass < 0).any()):
+            raise ValueError(f"{key}.mass={self.mass.tolist()} is outside the allowed range [0, inf) kg")
+
+    def validate(self, plant: ControlAffinePlant, episode_s: float, batch: int) -> None:
+        """Check the events against the plant and the episode ``[0, episode_s]`` of ``batch`` elements."""
+        if "payload" not in plant.params:
+            raise ValueError(
+                f"{self.key}: {type(plant).__name__} has no payload parameter "
+                "(allowed: a plant with one, e.g. plant=arm)"
+            )
+        for name in ("mass", "grasp_s", "release_s"):
+            t = getattr(self, name)
+            if t.dim() == 1 and t.shape[0] != batch:
+                raise ValueError(f"{self.key}.{name}: has {t.shape[0]} values for a batch of {batch} episodes")
+        if bool(((self.grasp_s < 0) | (self.grasp_s >= episode_s)).any()):
+            raise ValueError(
+                f"{self.key}.grasp_s={self.grasp_s.tolist()} is outside the episode: allowed [0, {episode_s}) s"
+            )
+        finite = torch.isfinite(self.release_s)
+        if bool((finite & (self.release_s > episode_s + _EPS)).any()):
+            raise ValueError(
+                f"{self.key}.release_s={self.release_s.tolist()} is outside the episode: allowed "
+                f"(grasp_s, {episode_s}] s, or null (held to the end)"
+            )
+        if bool((self.release_s <= self.grasp_s).any()):
+            raise ValueError(
+                f"{self.key}.release_s={self.release_s.tolist()} must be after "
+                f"{self.key}.grasp_s={self.grasp_s.tolist()}"
+            )
+
+    def holding(self, t: float) -> Tensor:
+        """``(B or 1,)`` bool: whether the object is held at time ``t``."""
+        return (t >= self.grasp_s - _EPS) & (t < self.release_s - _EPS)
+
+    def schedule(self, plant: ControlAffinePlant, batch: int) -> PayloadSchedule:
+        """The ``plant_schedule`` callable for ``rollout`` (fresh state: call once per rollout)."""
+        return PayloadSchedule(self, plant, batch)
+
+    def describe(self) -> str:
+        """One line for logs and tables (a per-element value whose elements are equal is shown once)."""
+
+        def show(t: Tensor) -> str:
+            flat = t.reshape(-1)
+            if flat.numel() and bool((flat == flat[0]).all()):
+                v = float(flat[0])
+                return "never" if math.isinf(v) else f"{v:g}"
+            return str([round(float(v), 4) for v in flat])
+
+        masses = self.mass.reshape(-1)
+        mass = show(masses[masses > 0]) if bool((masses > 0).any()) else "0"
+        return f"payload {mass} kg grasped at {show(self.grasp_s)} s, released at {show(self.release_s)} s"
+
+
+class PayloadSchedule:
+    """``plant_schedule(t)`` for ``rollout``: returns ``{"payload": (B,)}`` when any element's payload
+    changes at control instant ``t`` and ``None`` otherwise. ``payload`` holds the current true value."""
+
+    def __init__(self, events: PayloadEvents, plant: ControlAffinePlant, batch: int) -> None:
+        self.events = events
+        self.base = plant.params["payload"].to(torch.float64).expand(batch).clone()
+        self.payload = self.base.clone()
+        self._holding: Tensor | None = None
+        self.dtype, self.device = plant.dtype, plant.device
+
+    def __call__(self, t: float) -> dict[str, Tensor] | None:
+        holding = self.events.holding(t).expand(self.base.shape[0])
+        if self._holding is not None and bool((holding == self._holding).all()):
+            return None
+        self._holding = holding
+        self.payload = torch.where(holding, self.base + self.events.mass, self.base)
+        return {"payload": self.payload.to(self.device, self.dtype)}
+
+
+class InformedInverse(InverseModel):
+    """The analytic inverse of ``plant`` whose payload follows ``schedule`` in the elements where
+    ``knows`` is true (the "exact-model" reference that knows the payload at every instant) and stays
+    at the plant's own value elsewhere (the model that is never told).
+
+    ``rollout`` calls the schedule before the controller at every control instant, so the model
+    sees the payload of the current instant.
+    """
+
+    def __init__(self, plant: ControlAffinePlant, schedule: PayloadSchedule, knows: Tensor) -> None:
+        super().__init__()
+        batch = knows.shape[0]
+        self.inner = AnalyticInverse(plant.with_params(payload=plant.params["payload"].expand(batch).clone()))
+        self.n, self.m = self.inner.n, self.inner.m
+        self.schedule = schedule
+        self.register_buffer("knows", knows.to(torch.bool), persistent=False)
+        self.register_buffer("base", self.inner.payload.clone(), persistent=False)
+
+    def forward(self, q: Tensor, qdot: Tensor) -> Tensor:
+        current = self.schedule.payload.to(self.base.device, self.base.dtype)
+        self.inner.payload = torch.where(self.knows, current, self.base)
+        return self.inner(q, qdot)

@@ -1,0 +1,204 @@
+"""The comparison controllers (PI, DOB, TDC, FEL) and experiment=compare."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from conftest import assert_no_nan, compose_cfg, load_metrics
+from torch import Tensor
+
+from sdsnet.analysis.gain import MatrixInverse
+from sdsnet.control.baselines import (
+    DisturbanceObserver,
+    FeedbackErrorLearning,
+    PIController,
+    TimeDelayControl,
+    secant_jacobian,
+)
+from sdsnet.control.controllers import SDSController
+from sdsnet.control.speed_field import ProportionalField
+from sdsnet.models.base import LearnedInverse
+from sdsnet.plants.linear import LinearPlant
+from sdsnet.run import train
+from sdsnet.sim.rollout import Protocol, rollout
+
+SETPOINTS = [[0.5, 0.5], [-0.5, 1.0]]
+
+
+def _protocol(batch: int, phase_s: float = 10.0, control_dt: float = 0.1) -> Protocol:
+    sp = torch.tensor(SETPOINTS).unsqueeze(1).expand(-1, batch, -1)
+    return Protocol(
+        q0=torch.tensor([[1.0, -1.0]]).expand(batch, -1), setpoints=sp, phase_s=phase_s, control_dt=control_dt
+    )
+
+
+def _model(plant: LinearPlant, scale: float = 0.5) -> MatrixInverse:
+    """The model of experiment=linear_step: Ã = 2A, so D = A Ã⁻¹ = I/2 (sign-proper)."""
+    return MatrixInverse.with_factor(plant, scale * torch.eye(2))
+
+
+@pytest.mark.parametrize("cls", [SDSController, PIController, DisturbanceObserver, TimeDelayControl])
+def test_compensators_remove_steady_state_error(cls):
+    plant = LinearPlant()
+    ctl = cls(_model(plant), ProportionalField(1.0), gain=5.0, control_dt=0.1)  # Λ·Δt_c = 0.5
+    with torch.no_grad():
+        r = rollout(plant, ctl, _protocol(1))
+    assert not bool(r.diverged.any())
+    assert float(r.phase_end_error_pct.abs().max()) < 0.5  # % of the set-point
+    assert set(ctl.state_dict()) >= {"gain", "w"}
+
+
+def test_pi_equals_sds_for_a_constant_model_inverse():
+    # SPEC §2.5: with constant A, w = Λ P̂ ∫(v − q̇) dt — the PI and SDS are the same discrete law
+    plant = LinearPlant()
+    runs = []
+    for cls in (SDSController, PIController):
+        ctl = cls(_model(plant), ProportionalField(1.0), gain=[2.0, 5.0], control_dt=0.1)
+        with torch.no_grad():
+            runs.append(rollout(plant, ctl, _protocol(2)))
+    assert torch.allclose(runs[0].q, runs[1].q, atol=1e-10)
+
+
+def test_dob_and_tdc_one_step_laws():
+    plant = LinearPlant()
+    model = _model(plant)
+    field = ProportionalField(1.0)
+    q0, q1 = torch.tensor([[1.0, -1.0]]), torch.tensor([[0.9, -0.8]])
+    qs = torch.tensor([[0.5, 0.5]])
+    dob = DisturbanceObserver(model, field, gain=1e9, control_dt=0.1)  # α = 1: the raw time-delay estimate
+    dob.reset(q0)
+    u0 = dob.act(q0, qs)
+    u1 = dob.act(q1, qs)
+    tau = model(q0, (q1 - q0) / 0.1) - u0  # the disturbance seen over the interval
+    assert torch.allclose(u1, model(q1, field(q1, qs)) - tau, atol=1e-12)
+    tdc = TimeDelayControl(model, field, gain=10.0, control_dt=0.1)  # κ = Λ·Δt_c = 1: the classical TDC
+    tdc.reset(q0)
+    v0 = tdc.act(q0, qs)
+    v1 = tdc.act(q1, qs)
+    assert torch.allclose(v0, model(q0, field(q0, qs)))
+    assert torch.allclose(v1, v0 + model(q1, field(q1, qs)) - model(q1, (q1 - q0) / 0.1), atol=1e-12)
+
+
+def test_dob_approaches_sds_for_small_bandwidth():
+    plant = LinearPlant()
+    out = []
+    for cls in (SDSController, DisturbanceObserver):
+        ctl = cls(_model(plant), ProportionalField(1.0), gain=0.5, control_dt=0.01)
+        with torch.no_grad():
+            out.append(rollout(plant, ctl, _protocol(1, phase_s=5.0, control_dt=0.01)).q)
+    assert float((out[0] - out[1]).abs().max()) < 5e-3
+
+
+def test_secant_jacobian_of_affine_model():
+    plant = LinearPlant()
+    model = _model(plant, 0.5)
+    q = torch.randn(3, 2)
+    assert torch.allclose(secant_jacobian(model, q), 0.5 * torch.eye(2).expand(3, -1, -1), atol=1e-12)
+
+
+# --------------------------------------------------------------------------------------------- FEL
+class LinearFeatures(LearnedInverse):
+    """A tiny learned inverse, linear in features ``φ = (q̇, q, 1)``, learnt by normalised LMS."""
+
+    def __init__(self, n, m, region_low, region_high, input="affine", seed=0, qdot_scale=1.0, lr=0.5):  # noqa: ANN001
+        super().__init__(n, m, region_low, region_high, input=input, seed=seed, qdot_scale=qdot_scale)
+        self.lr = lr
+        self.register_buffer("W", torch.zeros(m, 2 * n + 1, dtype=torch.float64))
+
+    def _phi(self, q: Tensor, qdot: Tensor) -> Tensor:
+        return torch.cat((qdot, q, torch.ones_like(q[:, :1])), dim=-1)
+
+    def forward(self, q: Tensor, qdot: Tensor) -> Tensor:
+        return self._phi(q, qdot) @ self.W.T
+
+    def learn(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
+        phi = self._phi(q, qdot)
+        err = u - phi @ self.W.T
+        self.W += self.lr * (err.unsqueeze(-1) * phi.unsqueeze(1) / phi.square().sum(-1)[:, None, None]).mean(0)
+        return {"loss": float(err.square().mean())}
+
+    def coverage(self, q: Tensor) -> Tensor:
+        return torch.ones(q.shape[0], dtype=q.dtype)
+
+
+def _fel_run(learn: bool) -> tuple[Tensor, FeedbackErrorLearning]:
+    plant = LinearPlant()
+    net = LinearFeatures(2, 2, [-2.0, -2.0], [2.0, 2.0])
+    with torch.no_grad():
+        net.W[:, :2] = 0.5 * torch.eye(2)  # starts as the wrong model (D = I/2, drift unknown)
+    fel = FeedbackErrorLearning(net, ProportionalField(1.0), feedback_gain=2.0, control_dt=0.1, learn=learn)
+    sp = torch.tensor([[0.5, 0.5]]).expand(8, -1).unsqueeze(1)  # one set-point held for 8 × 10 s
+    protocol = Protocol(q0=torch.tensor([[1.0, -1.0]]), setpoints=sp, phase_s=10.0, control_dt=0.1)
+    with torch.no_grad():
+        r = rollout(plant, fel, protocol)
+    return r.phase_end_error_pct[:, 0].abs().amax(-1), fel
+
+
+def test_fel_learns_from_the_feedback_command():
+    err_learn, fel = _fel_run(learn=True)
+    err_fixed, _ = _fel_run(learn=False)
+    assert int(fel.model.updates) == 800 and int(fel.model.rejected) == 0
+    assert float(err_fixed[-1]) > 5.0  # the proportional feedback alone leaves an offset (%)
+    assert float(err_learn[-1]) < 0.2 * float(err_fixed[-1])  # learning removes most of it
+    assert float(err_learn[-1]) < float(err_learn[0])  # ... over time, as u_fb → 0
+    assert fel.stats["u_fb_norm"] < 0.05
+
+
+def test_fel_rejects_bad_arguments():
+    plant = LinearPlant()
+    with pytest.raises(ValueError, match="feedback_gain"):
+        FeedbackErrorLearning(_model(plant), ProportionalField(1.0), feedback_gain=torch.ones(3, 3), learn=False)
+    with pytest.raises(ValueError, match="needs a learned model"):
+        FeedbackErrorLearning(_model(plant), ProportionalField(1.0), learn=True)
+    with pytest.raises(ValueError, match="learn_every"):
+        FeedbackErrorLearning(_model(plant), ProportionalField(1.0), learn=False, learn_every=0)
+
+
+# --------------------------------------------------------------------------------------------- compare
+def test_compare_runner_small(tmp_path):
+    cfg = compose_cfg(
+        [
+            "experiment=compare",
+            "experiment.controllers=[static,sds,pi,dob,tdc]",
+            # a 2 s arm episode: grasp at 0.5 s, release at 1.5 s, target switch at 1 s
+            "experiment.benchmarks.arm_grasp.overrides=['controller.gain=50.0','experiment.phase_s=1.0',"
+            "'experiment.payload.grasp_s=0.5','experiment.payload.release_s=1.5']",
+            "experiment.fel.pretrain_samples=500",
+        ],
+        tmp_path,
+    )
+    metrics = train(cfg, tmp_path)
+    assert_no_nan(load_metrics(tmp_path / "metrics.json"))
+    table = {(r["benchmark"], r["controller"]): r for r in metrics["table"]}
+    assert len(table) == 12
+    fig3 = {k: table[("fig3", k)] for k in ("static", "sds", "pi", "dob", "tdc")}
+    assert fig3["static"]["phase_end_error"][0] == pytest.approx(47.13, abs=0.5)  # SPEC §1.6 (|−47.13 %|)
+    for k in ("sds", "pi", "dob"):
+        assert fig3[k]["phase_end_error"][-1] < 0.1 and fig3[k]["diverged"] == 0
+    arm = {k: table[("arm_grasp", k)] for k in ("static", "sds", "pi", "dob", "tdc")}
+    for k in ("sds", "pi", "dob", "tdc"):
+        assert arm[k]["peak_deviation"] < 0.6 * arm["static"]["peak_deviation"], k
+    assert table[("fig3", "sds_learned_rbf")]["diverged"] == 0
+    assert (tmp_path / "compare.md").read_text().startswith("| benchmark |")
+
+
+def test_compare_rejects_unknown_controller(tmp_path):
+    cfg = compose_cfg(["experiment=compare", "experiment.controllers=[sds,lqr]"], tmp_path)
+    with pytest.raises(ValueError, match=r"experiment\.controllers: unknown \['lqr'\]"):
+        train(cfg, tmp_path)
+
+
+@pytest.mark.parametrize("cls", [PIController, DisturbanceObserver, TimeDelayControl])
+def test_state_dict_round_trip_continues_identically(cls):
+    plant = LinearPlant()
+    field = ProportionalField(1.0)
+    qs = torch.tensor([[0.5, 0.5]])
+    states = [torch.tensor([[1.0, -1.0]]), torch.tensor([[0.9, -0.8]]), torch.tensor([[0.8, -0.6]])]
+    a = cls(_model(plant), field, gain=3.0, control_dt=0.1)
+    a.reset(states[0])
+    for q in states[:2]:
+        a.act(q, qs)
+    b = cls(_model(plant), field, gain=3.0, control_dt=0.1)
+    b.reset(states[0])
+    b.load_state_dict(a.state_dict())
+    assert torch.equal(a.act(states[2], qs), b.act(states[2], qs))

@@ -1,0 +1,391 @@
+"""Learned inverse-dynamics networks (RBF, CMAC, LLM, MLP): one contract over a registry.
+
+The oracle is the bioreactor's exact inverse ``Bioreactor().inverse(q, q̇)`` on its operating
+region c1 ∈ [0.05, 0.35], c2 ∈ [0.55, 0.95] with q̇ uniform in ±0.05 (``qdot_scale=0.05``).
+"""
+
+from __future__ import annotations
+
+import functools
+import io
+import math
+from pathlib import Path
+
+import pytest
+import torch
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from sdsnet.models.base import LearnedInverse
+from sdsnet.models.cmac import CMACInverse
+from sdsnet.models.llm import LLMInverse
+from sdsnet.models.mlp import MLPInverse
+from sdsnet.models.rbf import RBFInverse
+from sdsnet.plants import Bioreactor
+
+F64 = torch.float64
+LOW, HIGH = [0.05, 0.55], [0.35, 0.95]
+QDOT = 0.05
+CONF = Path(__file__).resolve().parents[1] / "conf" / "network"
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """These batches are small (256 × a few hundred features): intra-op threads buy nothing, and on a
+    shared 2-core machine a busy second core makes every OpenMP region wait (10–30× slower runs)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+# name -> (class, {input: constructor kwargs}); the kwargs are what the fit test uses
+NETWORKS: dict[str, tuple[type[LearnedInverse], dict[str, dict]]] = {
+    "rbf": (RBFInverse, {"affine": {"units": 64}, "generic": {"units": 81}}),
+    "cmac": (CMACInverse, {"affine": {"tilings": 16, "resolution": 8}, "generic": {"tilings": 16, "resolution": 4}}),
+    "llm": (LLMInverse, {"affine": {"units": 144, "t_max": 150}, "generic": {"units": 256, "t_max": 150}}),
+    "mlp": (
+        MLPInverse,
+        {
+            "affine": {"optimizer": functools.partial(torch.optim.Adam, lr=1e-2)},
+            "generic": {"optimizer": functools.partial(torch.optim.Adam, lr=1e-2)},
+        },
+    ),
+}
+# the other structural options, for the contract tests (not the fit)
+VARIANTS: dict[str, tuple[type[LearnedInverse], dict]] = {
+    "rbf_data_lms": (RBFInverse, {"units": 30, "centres": "data", "update": "lms", "lr": 1.0}),
+    "rbf_constant": (RBFInverse, {"units": 16, "local": "constant"}),
+    "cmac_hashing": (
+        CMACInverse,
+        {"tilings": 8, "resolution": 6, "hashing": True, "memory": 512, "offsets": "uniform"},
+    ),
+    "llm_graph": (LLMInverse, {"units": 40, "topology": "graph", "sigma_i": 10.0, "sigma_f": 0.01}),
+    "mlp_relu_sgd": (
+        MLPInverse,
+        {
+            "hidden": [16],
+            "activation": "relu",
+            "optimizer": functools.partial(torch.optim.SGD, lr=1e-2, momentum=0.9),
+            "steps_per_update": 2,
+        },
+    ),
+}
+
+# (name, input) -> (learn calls of batch 256, relative RMS error the trained net must stay below).
+# Measured (seeded, float64; relative RMS error before learning: 1.0 for the zero-initialised local
+# models, 0.96 / 1.02 for the MLP): rbf 0.0034 / 0.0105, cmac 0.0074 / 0.027, llm 0.012 / 0.016,
+# mlp 0.017 / 0.018 (affine / generic); the bounds leave a factor of 2.2-3.
+FIT = {
+    ("rbf", "affine"): (300, 0.01),
+    ("rbf", "generic"): (150, 0.025),
+    ("cmac", "affine"): (300, 0.02),
+    ("cmac", "generic"): (300, 0.06),
+    ("llm", "affine"): (150, 0.03),
+    ("llm", "generic"): (150, 0.035),
+    ("mlp", "affine"): (400, 0.04),
+    ("mlp", "generic"): (400, 0.045),
+}
+
+CASES = [(name, inp) for name in NETWORKS for inp in ("affine", "generic")]
+CASE_IDS = [f"{name}-{inp}" for name, inp in CASES]
+ALL = CASES + [(name, "affine") for name in VARIANTS] + [(name, "generic") for name in VARIANTS]
+ALL_IDS = [f"{name}-{inp}" for name, inp in ALL]
+
+
+def make(name: str, input: str, seed: int = 0) -> LearnedInverse:
+    if name in NETWORKS:
+        cls, kwargs = NETWORKS[name][0], NETWORKS[name][1][input]
+    else:
+        cls, kwargs = VARIANTS[name]
+    return cls(2, 2, LOW, HIGH, input=input, seed=seed, qdot_scale=QDOT, **kwargs)
+
+
+def sample(gen: torch.Generator, batch: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``q`` uniform in the region, ``q̇`` uniform in ±0.05, ``u`` the exact inverse."""
+    low, high = torch.tensor(LOW, dtype=F64), torch.tensor(HIGH, dtype=F64)
+    q = low + (high - low) * torch.rand(batch, 2, generator=gen, dtype=F64)
+    qdot = QDOT * (2.0 * torch.rand(batch, 2, generator=gen, dtype=F64) - 1.0)
+    return q, qdot, Bioreactor().inverse(q, qdot)
+
+
+def relative_error(net: LearnedInverse, seed: int = 123, batch: int = 4096) -> float:
+    """``‖p − p_true‖_rms / ‖p_true‖_rms`` on fresh samples."""
+    q, qdot, u = sample(torch.Generator().manual_seed(seed), batch)
+    with torch.no_grad():
+        p = net(q, qdot)
+    return float((p - u).pow(2).mean().sqrt() / u.pow(2).mean().sqrt())
+
+
+def train(net: LearnedInverse, calls: int, batch: int = 256, seed: int = 1) -> None:
+    gen = torch.Generator().manual_seed(seed)
+    for _ in range(calls):
+        stats = net.update(*sample(gen, batch))
+        assert stats["rejected"] == 0.0
+
+
+def tensors(net: LearnedInverse) -> dict[str, torch.Tensor]:
+    return {k: v for k, v in net.state_dict().items() if isinstance(v, torch.Tensor)}
+
+
+def assert_state_finite(net: LearnedInverse) -> None:
+    for key, value in tensors(net).items():
+        if value.is_floating_point():
+            assert torch.isfinite(value).all(), key
+
+
+# ------------------------------------------------------------------------------------------ (a) fit
+@pytest.mark.parametrize(("name", "input"), CASES, ids=CASE_IDS)
+def test_learns_bioreactor_inverse(name, input):
+    net = make(name, input)
+    calls, tol = FIT[(name, input)]
+    before = relative_error(net)
+    assert before > 0.5, f"an untrained {name} already predicts the inverse ({before:.3f}): the test means nothing"
+    gen = torch.Generator().manual_seed(1)
+    losses = [net.update(*sample(gen, 256))["loss"] for _ in range(calls)]
+    after = relative_error(net)
+    assert after < tol, f"{name}/{input}: relative RMS error {after:.4f} (before {before:.3f}), bound {tol}"
+    assert losses[-1] < 0.01 * losses[0]  # the reported loss (before each step) falls too
+    assert int(net.updates) == calls and int(net.rejected) == 0
+
+
+# -------------------------------------------------------------------------------- (b) save / restore
+@pytest.mark.parametrize(("name", "input"), ALL, ids=ALL_IDS)
+@pytest.mark.parametrize("fresh_seed", [0, 7], ids=["same_seed", "other_seed"])
+@pytest.mark.parametrize("calls", [0, 5], ids=["untrained", "trained"])
+def test_save_restore_is_bit_identical(name, input, fresh_seed, calls):
+    net = make(name, input)
+    train(net, calls)
+    buffer = io.BytesIO()
+    torch.save(net.state_dict(), buffer)
+    buffer.seek(0)
+    state = torch.load(buffer, weights_only=True)
+    # a fresh instance, even one built with another seed, holds nothing the checkpoint does not restore
+    fresh = make(name, input, seed=fresh_seed)
+    fresh.load_state_dict(state)
+    q, qdot, u = sample(torch.Generator().manual_seed(5), 64)
+    assert torch.equal(fresh(q, qdot), net(q, qdot))
+    assert fresh.num_units() == net.num_units()
+    stats_a, stats_b = net.update(q, qdot, u), fresh.update(q, qdot, u)  # continuation
+    assert stats_a == stats_b
+    assert torch.equal(fresh(q, qdot), net(q, qdot))
+    a, b = tensors(net), tensors(fresh)
+    assert a.keys() == b.keys()
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+
+
+def test_mlp_optimizer_state_is_in_the_checkpoint():
+    net = make("mlp", "affine")
+    assert not [k for k in net.state_dict() if k.startswith("optim_")]  # nothing before the first step
+    train(net, 3)
+    keys = [k for k in net.state_dict() if k.startswith("optim_")]
+    assert any(k.endswith("_exp_avg") for k in keys) and any(k.endswith("_step") for k in keys)
+    buffer = io.BytesIO()
+    torch.save(net.state_dict(), buffer)
+    buffer.seek(0)
+    state = torch.load(buffer, weights_only=True)  # tensors only, no pickled optimizer
+    assert all(isinstance(v, torch.Tensor) for v in state.values())
+    fresh = make("mlp", "affine")
+    fresh.load_state_dict(state)
+    torch.testing.assert_close(fresh.optimizer.state_dict()["state"], net.optimizer.state_dict()["state"])
+    # Adam without its moments would take a different step: continuation must match bit for bit
+    q, qdot, u = sample(torch.Generator().manual_seed(9), 32)
+    net.update(q, qdot, u)
+    fresh.update(q, qdot, u)
+    assert torch.equal(fresh(q, qdot), net(q, qdot))
+    # loading an earlier (stepless) state drops the optimizer buffers again
+    fresh.load_state_dict(make("mlp", "affine").state_dict())
+    assert not [k for k in fresh.state_dict() if k.startswith("optim_")] and not fresh.optimizer.state
+
+
+# ------------------------------------------------------------------------ (c) batch, dtype, device
+@pytest.mark.parametrize(("name", "input"), ALL, ids=ALL_IDS)
+def test_batch_independence_and_shapes(name, input):
+    net = make(name, input)
+    train(net, 3)
+    q, qdot, _ = sample(torch.Generator().manual_seed(3), 12)
+    out = net(q, qdot)
+    assert out.shape == (12, 2) and out.dtype == F64
+    rows = torch.cat([net(q[i : i + 1], qdot[i : i + 1]) for i in range(12)])
+    torch.testing.assert_close(rows, out, rtol=1e-12, atol=1e-12)
+    assert net.coverage(q).shape == (12,)
+    assert isinstance(net.num_units(), int) and net.num_units() > 0
+
+
+@pytest.mark.parametrize(("name", "input"), ALL, ids=ALL_IDS)
+def test_float32(name, input):
+    net = make(name, input)
+    train(net, 2)
+    net = net.to(dtype=torch.float32)
+    q, qdot, u = (t.float() for t in sample(torch.Generator().manual_seed(4), 64))
+    stats = net.update(q, qdot, u)
+    assert stats["rejected"] == 0.0 and math.isfinite(stats["loss"])
+    out = net(q, qdot)
+    assert out.dtype == torch.float32 and torch.isfinite(out).all()
+    assert net.coverage(q).dtype == torch.float32
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+@pytest.mark.parametrize(("name", "input"), ALL, ids=ALL_IDS)
+def test_cuda_matches_cpu(name, input):
+    cpu, gpu = make(name, input), make(name, input).to("cuda")
+    gen = torch.Generator().manual_seed(6)
+    for _ in range(3):
+        batch = sample(gen, 128)
+        cpu.update(*batch)
+        stats = gpu.update(*(t.cuda() for t in batch))
+        assert stats["rejected"] == 0.0
+    q, qdot, _ = sample(gen, 64)
+    out = gpu(q.cuda(), qdot.cuda())
+    assert out.device.type == "cuda"
+    torch.testing.assert_close(out.cpu(), cpu(q, qdot), rtol=1e-6, atol=1e-8)
+    assert gpu.coverage(q.cuda()).device.type == "cuda"
+
+
+# ------------------------------------------------------------------------------- (d) determinism
+@pytest.mark.parametrize(("name", "input"), ALL, ids=ALL_IDS)
+def test_same_seed_same_parameters(name, input):
+    a, b = make(name, input, seed=3), make(name, input, seed=3)
+    train(a, 4)
+    train(b, 4)
+    ta, tb = tensors(a), tensors(b)
+    for key in ta:
+        assert torch.equal(ta[key], tb[key]), key
+
+
+# --------------------------------------------------------------------- (e) far outside, coverage
+@pytest.mark.parametrize(("name", "input"), ALL, ids=ALL_IDS)
+def test_far_outside_is_finite_and_uncovered(name, input):
+    net = make(name, input)
+    train(net, 10)
+    far_q = torch.tensor([[100.0, 100.0], [-100.0, 100.0], [1e6, -1e6]], dtype=F64)
+    far_qdot = torch.tensor([[1e3, 1e3], [-1e3, 1e3], [1e3, -1e3]], dtype=F64)
+    assert torch.isfinite(net(far_q, far_qdot)).all()
+    q, _, _ = sample(torch.Generator().manual_seed(8), 256)
+    inside, outside = net.coverage(q), net.coverage(far_q)
+    for cov in (inside, outside):
+        assert ((cov >= 0) & (cov <= 1)).all()
+    assert inside.mean() > 0.5
+    assert outside.max() < 0.01 < inside.mean()
+    untrained = make(name, input).coverage(q)
+    assert untrained.max() == 0.0  # no data seen, nothing covered
+
+
+# ------------------------------------------------------------------------------ (f) update guard
+@pytest.mark.parametrize(("name", "input"), ALL, ids=ALL_IDS)
+def test_update_guard_filters_and_rejects(name, input):
+    net = make(name, input)
+    train(net, 2)
+    q, qdot, u = sample(torch.Generator().manual_seed(10), 16)
+    u_bad = u.clone()
+    u_bad[3, 0] = math.inf
+    u_bad[5, 1] = math.nan
+    stats = net.update(q, qdot, u_bad)  # the two bad rows are filtered, the rest learnt
+    assert stats["rejected"] == 0.0 and math.isfinite(stats["loss"])
+    assert_state_finite(net)
+    stats = net.update(q, qdot, torch.full_like(u, math.inf))  # nothing left: rejected
+    assert stats == {"rejected": 1.0} and int(net.rejected) == 1
+    before = net(q, qdot)
+    stats = net.update(q, qdot, torch.full_like(u, 1e300))  # finite but overflowing: undone if it breaks
+    assert_state_finite(net)
+    if stats["rejected"]:
+        assert torch.equal(net(q, qdot), before)
+    net.update(q, qdot, u)  # and it still learns afterwards
+    assert_state_finite(net)
+    assert torch.isfinite(net(q, qdot)).all()
+
+
+@pytest.mark.parametrize(("name", "input"), ALL, ids=ALL_IDS)
+def test_pairs_outside_the_region_are_not_learnt(name, input):
+    net = make(name, input)
+    train(net, 2)
+    q, qdot, u = sample(torch.Generator().manual_seed(12), 32)
+    below = q.clone()
+    below[:, 1] = 0.2  # c2 under the region: clamped, these actions would be credited to the boundary
+    before = {k: v.clone() for k, v in tensors(net).items()}
+    stats = net.update(below, qdot, u)
+    assert stats["outside"] == 1.0 and math.isfinite(stats["loss"])
+    for key, value in tensors(net).items():
+        if key != "updates":
+            assert torch.equal(value, before[key]), key
+    # q̇ beyond ±qdot_scale leaves the generic input's box; the affine input is linear in q̇, unbounded
+    assert net.update(q, 10.0 * qdot.sign() * QDOT, u)["outside"] == (1.0 if input == "generic" else 0.0)
+    # a half-outside batch is the same step as its inside half alone
+    twin = make(name, input)
+    twin.load_state_dict(net.state_dict())
+    mixed = torch.cat((q[:16], below[16:]))
+    assert net.update(mixed, qdot, u)["outside"] == 0.5
+    twin.update(q[:16], qdot[:16], u[:16])
+    a, b = tensors(net), tensors(twin)
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+
+
+def test_first_mlp_update_rejected_drops_optimizer_state():
+    # the optimizer buffers appear with the first step; undoing that step must remove them again
+    net = make("mlp", "affine")
+    q, qdot, u = sample(torch.Generator().manual_seed(11), 16)
+    assert net.update(q, qdot, torch.full_like(u, 1e300))["rejected"] == 1.0
+    assert not [k for k in net.state_dict() if k.startswith("optim_")]
+    assert net.update(q, qdot, u)["rejected"] == 0.0
+
+
+# --------------------------------------------------------------------------- (g) hyper-parameters
+BAD = [
+    (RBFInverse, {"units": 0}, "units"),
+    (RBFInverse, {"centres": "random"}, "centres"),
+    (RBFInverse, {"overlap": -1.0}, "overlap"),
+    (RBFInverse, {"update": "sgd"}, "update"),
+    (RBFInverse, {"lr": -1.0}, "lr"),
+    (RBFInverse, {"forgetting": 0.0}, "forgetting"),
+    (RBFInverse, {"ridge": 0.0}, "ridge"),
+    (RBFInverse, {"local": "quadratic"}, "local"),
+    (RBFInverse, {"units": 10**6}, "units"),  # RLS over 3·10⁶ features
+    (CMACInverse, {"tilings": 0}, "tilings"),
+    (CMACInverse, {"resolution": 0}, "resolution"),
+    (CMACInverse, {"beta": 0.0}, "beta"),
+    (CMACInverse, {"beta": 1.5}, "beta"),
+    (CMACInverse, {"hashing": True, "memory": 0}, "memory"),
+    (CMACInverse, {"offsets": "random"}, "offsets"),
+    (CMACInverse, {"resolution": 10**4}, "resolution"),  # table too large without hashing
+    (LLMInverse, {"units": 0}, "units"),
+    (LLMInverse, {"topology": "ring"}, "topology"),
+    (LLMInverse, {"eps_i": 0.0}, "eps_i"),
+    (LLMInverse, {"eps_out_f": 2.0}, "eps_out_f"),
+    (LLMInverse, {"sigma_f": 0.0}, "sigma_f"),
+    (LLMInverse, {"t_max": 0}, "t_max"),
+    (MLPInverse, {"hidden": [64, 0]}, "hidden"),
+    (MLPInverse, {"activation": "sigmoid"}, "activation"),
+    (MLPInverse, {"steps_per_update": 0}, "steps_per_update"),
+    (MLPInverse, {"optimizer": "adam"}, "optimizer"),
+]
+
+
+@pytest.mark.parametrize(("cls", "kwargs", "key"), BAD, ids=[f"{c.__name__}-{k}" for c, _, k in BAD])
+def test_bad_hyperparameter_names_the_key(cls, kwargs, key):
+    with pytest.raises(ValueError, match=rf"network\.{key}="):
+        cls(2, 2, LOW, HIGH, **kwargs)
+
+
+@pytest.mark.parametrize("cls", [RBFInverse, CMACInverse, LLMInverse, MLPInverse])
+def test_base_arguments_checked(cls):
+    with pytest.raises(ValueError, match="network.input"):
+        cls(2, 2, LOW, HIGH, input="quadratic")
+    with pytest.raises(ValueError, match="region_low"):
+        cls(2, 2, HIGH, LOW)
+
+
+# ------------------------------------------------------------------------------------- configs
+@pytest.mark.parametrize("option", ["rbf", "cmac", "llm", "mlp"])
+def test_config_instantiates_and_learns(option):
+    cfg = OmegaConf.load(CONF / f"{option}.yaml")
+    assert cfg.input == "affine" and cfg.seed == 0
+    assert not {"n", "m", "region_low", "region_high"} & set(cfg)  # runtime sizes are not in the YAML
+    net = instantiate(cfg, n=2, m=2, region_low=LOW, region_high=HIGH)
+    assert isinstance(net, NETWORKS[option][0])
+    assert net.input == "affine" and net.qdot_scale.tolist() == [QDOT, QDOT]
+    # the shipped defaults learn: a quarter of the fit budget in batches of 64 gets within 10 %
+    train(net, 100, batch=64)
+    assert relative_error(net) < 0.1

@@ -1,0 +1,457 @@
+"""The PDA map (SPEC §3): diffusion field, obstacle inhibition, Hebbian CCs, read-outs, GDL, the experiment."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import hydra
+import pytest
+import torch
+
+from sdsnet.models.base import LearnedInverse
+from sdsnet.models.pda import PDAMap
+from sdsnet.plants.rotation2d import Rotation2D
+from sdsnet.run.checkpoint import load_checkpoint
+from sdsnet.run.pda_obstacles import run as run_pda_obstacles
+
+CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+F64 = torch.float64
+
+
+def grid_graph(k: int, low: float = 0.1, high: float = 0.9) -> tuple[torch.Tensor, torch.Tensor]:
+    """A ``k × k`` lattice of nodes over ``[low, high]²`` with 4-neighbour edges: nodes ``(k², 2)``, adjacency."""
+    axis = torch.linspace(low, high, k, dtype=F64)
+    yy, xx = torch.meshgrid(axis, axis, indexing="ij")
+    nodes = torch.stack((xx.reshape(-1), yy.reshape(-1)), dim=-1)  # node r*k + c at (axis[c], axis[r])
+    adj = torch.zeros(k * k, k * k, dtype=torch.bool)
+    for r in range(k):
+        for c in range(k):
+            i = r * k + c
+            if c + 1 < k:
+                adj[i, i + 1] = adj[i + 1, i] = True
+            if r + 1 < k:
+                adj[i, i + k] = adj[i + k, i] = True
+    return nodes, adj
+
+
+def hand_map(nodes: torch.Tensor, adj: torch.Tensor, **kw) -> PDAMap:
+    net = PDAMap(2, 2, [0.0, 0.0], [1.0, 1.0], units=max(2, nodes.shape[0]), **kw)
+    net.set_graph(nodes, adj)
+    return net
+
+
+def descend(net: PDAMap, field: torch.Tensor, start: int, target: int, usable: torch.Tensor) -> list[int]:
+    """Steepest descent over usable edges from ``start`` until ``target`` or no lower neighbour."""
+    path = [start]
+    while path[-1] != target and len(path) <= net.num_nodes:
+        i = path[-1]
+        nb = usable[i].nonzero().squeeze(-1)
+        if nb.numel() == 0 or bool((field[nb] >= field[i]).all()):
+            break
+        path.append(int(nb[field[nb].argmin()]))
+    return path
+
+
+# ------------------------------------------------------------------------------------ diffusion field
+@pytest.mark.parametrize("start, target", [(0, 24), (6, 18), (12, 4)])
+def test_diffusion_field_on_grid_is_harmonic_without_interior_minima(start, target):
+    net = hand_map(*grid_graph(5))
+    a = net.diffusion_field(start, target, method="solve")
+    assert a.shape == (25,)
+    assert float(a[start]) == 1.0 and float(a[target]) == 0.0
+    assert int(a.argmax()) == start and int(a.argmin()) == target
+    assert bool(((a >= 0) & (a <= 1)).all())
+    adj = net.adjacency
+    for i in range(25):
+        if i in (start, target):
+            continue
+        nb = adj[i]
+        # harmonic: the node's value is the mean of its neighbours' (tolerance 1e-12)
+        assert abs(float(a[nb].mean() - a[i])) < 1e-12
+        # no interior local minimum: a strictly lower neighbour — unless every neighbour equals the
+        # node (a flat spot). Flat spots arise only by symmetry: a corner whose two neighbours mirror
+        # each other about the start–target diagonal (node 0 for the plan 6 → 18). They are no trap:
+        # the descent from the start never enters them (checked below).
+        lower = bool((a[nb] < a[i] - 1e-12).any())
+        flat = bool(((a[nb] - a[i]).abs() < 1e-12).all())
+        assert lower or flat, (i, a[i], a[nb])
+    path = descend(net, a, start, target, adj)
+    assert path[-1] == target
+    jac = net.diffusion_field(start, target, method="jacobi", tol=1e-13)
+    torch.testing.assert_close(jac, a, atol=1e-6, rtol=0)
+    # one batched call = the single plans
+    both = net.diffusion_field(torch.tensor([start, target]), torch.tensor([target, start]))
+    torch.testing.assert_close(both[0], a, atol=1e-12, rtol=0)
+    torch.testing.assert_close(both[1], 1.0 - a, atol=1e-12, rtol=0)
+
+
+def test_diffusion_field_disconnected_and_degenerate_cases_are_finite():
+    nodes, adj = grid_graph(3)
+    adj[4] = False
+    adj[:, 4] = False  # node 4 isolated
+    net = hand_map(nodes, adj)
+    a = net.diffusion_field(0, 8)
+    assert float(a[4]) == 0.0 and bool(torch.isfinite(a).all())
+    # target unreachable: the start's component is a plateau at 1 (no downhill, the plan fails cleanly)
+    b = net.diffusion_field(0, 4)
+    assert bool(torch.isfinite(b).all()) and float(b[4]) == 0.0
+    assert bool(((b[[0, 1, 2, 3, 5, 6, 7, 8]] - 1.0).abs() < 1e-12).all())
+    c = net.diffusion_field(0, 0)
+    assert bool((c == 0).all())
+    u = net.plan_action(nodes[[0, 1]], b)
+    assert bool((u == 0).all())  # no downhill edge: zero action, not NaN
+
+
+# ------------------------------------------------------------------------------------ obstacles
+WALL = [0.45, 0.55, -0.1, 0.7]
+
+
+def test_inhibited_bridge_leaves_far_side_unreachable():
+    # two 3×3 clusters, left x ∈ [0.1, 0.3], right x ∈ [0.7, 0.9], joined by one bridge edge across the wall
+    left, ladj = grid_graph(3, 0.1, 0.3)
+    right = left + torch.tensor([0.6, 0.0], dtype=F64)
+    nodes = torch.cat((left, right))
+    adj = torch.zeros(18, 18, dtype=torch.bool)
+    adj[:9, :9] = ladj
+    adj[9:, 9:] = ladj
+    adj[5, 12] = adj[12, 5] = True  # (0.3, 0.2) — (0.7, 0.2) crosses the wall
+    net = hand_map(nodes, adj)
+    crossing = net.edges_crossing([WALL])
+    assert crossing.sum() == 2 and bool(crossing[5, 12]) and bool(crossing[12, 5])
+    # start on the left, target on the right: without inhibition the descent takes the bridge
+    free = net.diffusion_field(0, 17)
+    path = descend(net, free, 0, 17, net.adjacency)
+    assert path[-1] == 17 and (5, 12) in zip(path, path[1:])
+    # with the bridge inhibited the far side is cut off: it holds only the sink (constant 0) and the
+    # start's side is a plateau at 1 — nothing is downhill, so the plant is never sent into the wall
+    cut = net.diffusion_field(0, 17, inhibited=crossing)
+    assert bool((cut[9:] == 0).all()) and bool(((cut[:9] - 1).abs() < 1e-12).all())
+    usable = net.conductance(crossing)
+    assert not bool(usable[5, 12]) and not bool(usable[12, 5])
+    assert descend(net, cut, 0, 17, usable) == [0]
+    u = net.plan_action(nodes[[0, 5]], cut, inhibited=crossing)
+    assert bool((u == 0).all())
+
+
+def test_inhibition_routes_the_descent_around_the_wall():
+    # 6×6 lattice over [0, 1]²: the wall x ∈ [0.45, 0.55], y ≤ 0.7 cuts the edges x: 0.4 → 0.6 at y ≤ 0.6
+    nodes, adj = grid_graph(6, 0.0, 1.0)
+    net = hand_map(nodes, adj)
+    crossing = net.edges_crossing([WALL])
+    assert int(crossing.sum()) // 2 == 4
+    start, target = 2, 3  # (0.4, 0) and (0.6, 0): neighbours through the wall
+    plain = net.diffusion_field(start, target)
+    assert descend(net, plain, start, target, net.adjacency) == [start, target]  # straight through
+    field = net.diffusion_field(start, target, inhibited=crossing)
+    usable = net.conductance(crossing)
+    path = descend(net, field, start, target, usable)
+    assert path[-1] == target
+    assert not any(bool(crossing[i, j]) for i, j in zip(path, path[1:]))
+    assert max(float(nodes[p, 1]) for p in path) >= 0.8  # it went over the top of the wall
+    # the planner's interneurons see no current on inhibited edges
+    e = net.interneurons(field, crossing)
+    assert bool((e[crossing] == 0).all()) and bool((e >= 0).all())
+    # node blocking (option): nodes whose cells meet the wall lose all their GCs
+    blocked = net.nodes_covering([WALL])
+    assert bool(blocked[[2, 3, 8, 9]].all()) and not bool(blocked[[0, 5, 30, 35]].any())
+
+
+def test_edges_crossing_segment_geometry():
+    nodes = torch.tensor([[0.1, 0.5], [0.9, 0.5], [0.1, 0.9], [0.9, 0.9], [0.5, 0.2], [0.5, 0.8]], dtype=F64)
+    adj = torch.zeros(6, 6, dtype=torch.bool)
+    for i, j in [(0, 1), (2, 3), (4, 5), (0, 2)]:
+        adj[i, j] = adj[j, i] = True
+    net = hand_map(nodes, adj)
+    hit = net.edges_crossing([[0.4, 0.6, 0.3, 0.6]])
+    # 0–1 passes through the box, 2–3 above it, 4–5 (vertical, parallel to x-faces) through it, 0–2 beside it
+    assert bool(hit[0, 1]) and not bool(hit[2, 3]) and bool(hit[4, 5]) and not bool(hit[0, 2])
+    assert torch.equal(hit, hit.T)
+    assert not bool(net.edges_crossing([]).any())
+
+
+# ------------------------------------------------------------------------------------ control connections
+def _reference_attribution(nodes: torch.Tensor, adj: torch.Tensor, q: torch.Tensor, qdot: torch.Tensor):
+    """Winner and best-cosine neighbour of each pair (a plain loop, independent of the map's code)."""
+    out = []
+    for b in range(q.shape[0]):
+        i = int(((nodes - q[b]) ** 2).sum(-1).argmin())
+        best, j = -2.0, -1
+        for k in adj[i].nonzero().squeeze(-1).tolist():
+            e = nodes[k] - nodes[i]
+            c = float(e @ qdot[b]) / (float(e.norm()) * float(qdot[b].norm()))
+            if c > best:
+                best, j = c, k
+        out.append((i, j if best > 0 else -1))
+    return out
+
+
+@pytest.mark.parametrize("kappa", [False, True])
+def test_hebbian_control_connections_are_running_means(kappa):
+    nodes, adj = grid_graph(3)
+    net = hand_map(nodes, adj, kappa=kappa, edge_time=0.05)
+    gen = torch.Generator().manual_seed(3)
+    tau = 0.05
+    sums: dict[tuple[int, int], torch.Tensor] = {}
+    counts: dict[tuple[int, int], int] = {}
+    for _ in range(3):  # three batches: η = 1/n_ij carries over between calls
+        q = torch.rand(400, 2, generator=gen, dtype=F64)
+        u = 2.0 * torch.rand(400, 2, generator=gen, dtype=F64) - 1.0
+        q_to = q + tau * u  # the drift-free plant q̇ = u
+        net.learn_controls(q, q_to, u, tau)
+        qdot = (q_to - q) / tau
+        for b, (i, j) in enumerate(_reference_attribution(nodes, adj, q, qdot)):
+            if j < 0:
+                continue
+            scale = float((q_to[b] - q[b]) @ (nodes[j] - nodes[i])) / float((q_to[b] - q[b]).norm() ** 2)
+            value = u[b] * (scale if kappa else 1.0)
+            sums[(i, j)] = sums.get((i, j), torch.zeros(2, dtype=F64)) + value
+            counts[(i, j)] = counts.get((i, j), 0) + 1
+    assert len(counts) == int(adj.sum())  # every directed edge got data
+    for (i, j), n_ij in counts.items():
+        assert int(net.cc_count[i, j]) == n_ij
+        # W_ij → the mean of the (κ-rescaled) actions attributed to i→j, tolerance 1e-6 (it is ~1e-15)
+        torch.testing.assert_close(net.cc_action[i, j], sums[(i, j)] / n_ij, atol=1e-6, rtol=0)
+    assert int(net.cc_count.sum()) == sum(counts.values())
+    if kappa:
+        # κ-rescaled: W_ij moves the plant q̇ = u along (about) the whole edge in edge_time
+        for i, j in counts:
+            along = float(net.cc_action[i, j] @ (nodes[j] - nodes[i])) * 0.05 / float((nodes[j] - nodes[i]).norm() ** 2)
+            assert 0.5 < along < 1.0
+
+
+def test_local_affine_readout_recovers_affine_inverse_with_drift():
+    a_mat = torch.tensor([[1.5, 0.3], [-0.2, 0.8]], dtype=F64)
+    drift = torch.tensor([0.3, -0.1], dtype=F64)
+    nodes, adj = grid_graph(4)
+    net = hand_map(nodes, adj, kappa=False, ridge=1e-9)
+    gen = torch.Generator().manual_seed(5)
+    q = torch.rand(6000, 2, generator=gen, dtype=F64)
+    u = 2.0 * torch.rand(6000, 2, generator=gen, dtype=F64) - 1.0
+    qdot = u @ a_mat.T + drift
+    net.learn_controls(q, q + 0.05 * qdot, u, 0.05)
+    q_test = torch.rand(200, 2, generator=gen, dtype=F64)
+    v = torch.randn(200, 2, generator=gen, dtype=F64)
+    expected = torch.linalg.solve(a_mat, (v - drift).T).T  # u = P v + s with P = A⁻¹, s = −A⁻¹ b
+    # the edge means and node means lie exactly on the affine map; the ridge (1e-9) biases by ~1e-8
+    torch.testing.assert_close(net(q_test, v), expected, atol=1e-5, rtol=0)
+    cov = net.coverage(q_test)
+    assert bool(((cov > 0) & (cov <= 1)).all())
+
+
+# ------------------------------------------------------------------------------------ GDL
+def test_neural_gas_spreads_nodes_and_connects_near_neighbours():
+    units = 30
+    net = PDAMap(2, 2, [0.0, 0.0], [1.0, 1.0], units=units, anneal_steps=6000, seed=0)
+    gen = torch.Generator().manual_seed(0)
+    x = torch.rand(6000, 2, generator=gen, dtype=F64)
+    test = torch.rand(20000, 2, generator=torch.Generator().manual_seed(99), dtype=F64)
+    hexagonal = 2 * 0.0802 / units  # asymptotic optimum: hexagonal cells, E‖x − w‖² = 2 G / N
+    before = float(net._sqdist(test).min(-1).values.mean())
+    for k in range(0, 6000, 256):
+        net.learn_geometry(x[k : k + 256])
+    after = float(net._sqdist(test).min(-1).values.mean())
+    assert before > 1.5 * hexagonal  # random initial prototypes
+    assert after < 1.3 * hexagonal  # measured 1.10 × (border cells cost the rest)
+    w = net.nodes_q()
+    dist = torch.cdist(w, w) + 10 * torch.eye(units, dtype=F64)
+    nearest = dist.min(dim=1).values.mean()
+    ii, jj = torch.triu(net.adjacency, 1).nonzero(as_tuple=True)
+    lengths = (w[ii] - w[jj]).norm(dim=-1)
+    assert float(lengths.max()) < 2.2 * float(nearest)  # measured 1.8 ×: only near neighbours
+    assert units - 1 <= net.num_edges() <= 3 * units - 6  # connected, and planar like a Delaunay graph
+    assert net.components(net.adjacency).unique().numel() == 1
+
+
+def test_gng_grows_to_units():
+    net = PDAMap(2, 2, [0.0, 0.0], [1.0, 1.0], units=20, gdl="gng", gng_insert_every=50)
+    assert net.num_units() == 2
+    x = torch.rand(3000, 2, generator=torch.Generator().manual_seed(1), dtype=F64)
+    for k in range(0, 3000, 256):
+        net.learn_geometry(x[k : k + 256])
+    assert net.num_units() == 20
+    assert net.adjacency.shape == (20, 20) and net.cc_action.shape == (20, 20, 2)
+    assert float(net._sqdist(x).min(-1).values.mean()) < 2.0 * 2 * 0.0802 / 20
+
+
+# ------------------------------------------------------------------------------------ contract
+def _trained(gdl: str, seed: int = 0) -> tuple[PDAMap, dict]:
+    kw = dict(units=25, gdl=gdl, anneal_steps=2000, seed=seed, gng_insert_every=40)
+    net = PDAMap(2, 2, [0.0, 0.0], [1.0, 1.0], **kw)
+    gen = torch.Generator().manual_seed(seed)
+    q = torch.rand(2000, 2, generator=gen, dtype=F64)
+    u = 2 * torch.rand(2000, 2, generator=gen, dtype=F64) - 1
+    plant = Rotation2D()
+    for k in range(0, 2000, 250):
+        net.update(q[k : k + 250], plant.f(q[k : k + 250], u[k : k + 250]), u[k : k + 250])
+    return net, kw
+
+
+@pytest.mark.parametrize("gdl", ["neural_gas", "gng"])
+def test_save_restore_bit_identical(gdl, tmp_path):
+    net, kw = _trained(gdl)
+    path = tmp_path / "map.pt"
+    torch.save(net.state_dict(), path)
+    fresh = PDAMap(2, 2, [0.0, 0.0], [1.0, 1.0], **{**kw, "seed": 7})
+    fresh.load_state_dict(torch.load(path, weights_only=True))
+    for key, value in net.state_dict().items():
+        assert torch.equal(fresh.state_dict()[key], value), key
+    gen = torch.Generator().manual_seed(11)
+    q = torch.rand(64, 2, generator=gen, dtype=F64)
+    v = torch.randn(64, 2, generator=gen, dtype=F64)
+    assert torch.equal(fresh(q, v), net(q, v))
+    assert torch.equal(fresh.diffusion_field(0, 5), net.diffusion_field(0, 5))
+    # and both continue identically
+    u = 2 * torch.rand(64, 2, generator=gen, dtype=F64) - 1
+    net.update(q, v, u)
+    fresh.update(q, v, u)
+    for key, value in net.state_dict().items():
+        assert torch.equal(fresh.state_dict()[key], value), key
+
+
+def test_batch_independence_finite_far_outside_and_coverage():
+    net, _ = _trained("neural_gas")
+    assert isinstance(net, LearnedInverse) and net.num_units() == 25
+    gen = torch.Generator().manual_seed(2)
+    q = torch.rand(16, 2, generator=gen, dtype=F64)
+    v = torch.randn(16, 2, generator=gen, dtype=F64)
+    whole = net(q, v)
+    rows = torch.cat([net(q[k : k + 1], v[k : k + 1]) for k in range(16)])
+    torch.testing.assert_close(whole, rows, atol=1e-14, rtol=0)
+    far = torch.tensor([[1e6, -1e6], [-1e9, 3.0], [0.5, 1e12]], dtype=F64)
+    out = net(far, torch.full_like(far, 1e6))
+    assert out.shape == (3, 2) and bool(torch.isfinite(out).all())
+    assert bool((net.coverage(far) < 1e-6).all())
+    cov = net.coverage(q)
+    assert bool(((cov >= 0) & (cov <= 1)).all()) and float(cov.mean()) > 0.3
+    blended = PDAMap(2, 2, [0.0, 0.0], [1.0, 1.0], units=25, blend=3)
+    blended.load_state_dict(net.state_dict())
+    assert bool(torch.isfinite(blended(far, far)).all())
+    # planner read-out is batched and finite too
+    field = net.diffusion_field(torch.tensor([0, 3]), torch.tensor([7, 9]))
+    for mode in ("action", "velocity"):
+        u = net.plan_action(q[:2], field, mode=mode)
+        assert u.shape == (2, 2) and bool(torch.isfinite(u).all())
+
+
+def test_update_guard_filters_and_restores():
+    net, _ = _trained("neural_gas")
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    nan = torch.full((4, 2), float("nan"), dtype=F64)
+    assert net.update(nan, nan, nan) == {"rejected": 1.0}
+    assert int(net.rejected) == 1
+    # two huge actions on the same edge overflow its running sum: the step is undone and counted
+    q = torch.tensor([[0.5, 0.5], [0.5, 0.5]], dtype=F64)
+    qdot = torch.tensor([[1.0, 0.0], [1.0, 0.0]], dtype=F64)
+    u = torch.full((2, 2), 1e308, dtype=F64)
+    assert net.update(q, qdot, u)["rejected"] == 1.0
+    assert int(net.rejected) == 2
+    for key, value in before.items():
+        if key not in ("rejected",):
+            assert torch.equal(net.state_dict()[key], value), key
+    # rows with non-finite entries are dropped, the rest is learnt
+    q3 = torch.tensor([[0.2, 0.2], [float("inf"), 0.1]], dtype=F64)
+    stats = net.update(q3, torch.ones(2, 2, dtype=F64), torch.ones(2, 2, dtype=F64))
+    assert stats["rejected"] == 0.0 and int(net.updates) == int(before["updates"]) + 1
+    assert bool(torch.isfinite(net(q3[:1], q3[:1])).all())
+
+
+BAD_HYPER = [
+    ({"units": 1}, "network.units"),
+    ({"gdl": "som"}, "network.gdl"),
+    ({"ng_eps": [0.5, 0.0]}, "network.ng_eps"),
+    ({"ng_lambda": [10.0]}, "network.ng_lambda"),
+    ({"edge_age": [-1, 10]}, "network.edge_age"),
+    ({"anneal_steps": 0}, "network.anneal_steps"),
+    ({"gng_eps_b": 1.5}, "network.gng_eps_b"),
+    ({"gng_age_max": 0}, "network.gng_age_max"),
+    ({"ridge": -1.0}, "network.ridge"),
+    ({"blend": 0}, "network.blend"),
+    ({"edge_time": 0.0}, "network.edge_time"),
+    ({"kappa": "yes"}, "network.kappa"),
+    ({"coverage_width": -0.1}, "network.coverage_width"),
+    ({"input": "generic"}, "network.input"),
+]
+
+
+@pytest.mark.parametrize("kw, key", BAD_HYPER, ids=[k for _, k in BAD_HYPER])
+def test_bad_hyper_parameters_name_the_key(kw, key):
+    with pytest.raises(ValueError, match=key.replace(".", r"\.")):
+        PDAMap(2, 2, [0.0, 0.0], [1.0, 1.0], **kw)
+
+
+# ------------------------------------------------------------------------------------ plant
+def test_rotation2d_dynamics_and_walls():
+    plant = Rotation2D(walls=[[0.48, 0.52, 0.0, 0.7]])
+    q = torch.tensor([[0.125, 0.4], [0.6, 0.9]], dtype=F64)
+    theta = 0.8 * torch.sin(2 * math.pi * q[:, 0])
+    c, s = torch.cos(theta), torch.sin(theta)
+    d = 1 + 0.5 * q[:, 1]
+    expected = torch.stack((torch.stack((c * d, -s), -1), torch.stack((s * d, c), -1)), -2)
+    torch.testing.assert_close(plant.A(q), expected, atol=1e-15, rtol=0)
+    u = torch.tensor([[0.3, -0.7], [1.0, 0.2]], dtype=F64)
+    torch.testing.assert_close(plant.f(q, u), (expected @ u.unsqueeze(-1)).squeeze(-1), atol=1e-15, rtol=0)
+    torch.testing.assert_close(plant.inverse(q, plant.f(q, u)), u, atol=1e-14, rtol=0)
+    # freezing: moving right from x = 0.45 at y = 0.3 stops before the wall; above it (y = 0.8) it passes
+    start = torch.tensor([[0.45, 0.3], [0.45, 0.8], [0.98, 0.5]], dtype=F64)
+    push = torch.tensor([[1.0, 0.0], [1.0, 0.0], [1.0, 0.0]], dtype=F64)
+    push = plant.inverse(start, push)  # q̇ = (1, 0) at the start
+    end, contact = plant.move(start, push, 0.2, substeps=40, return_contact=True)
+    assert contact.tolist() == [True, False, True]
+    assert 0.47 < float(end[0, 0]) < 0.48 and float(end[1, 0]) > 0.6
+    assert float(end[2, 0]) < 1.0  # border
+    assert not bool(plant.blocked(end).any())
+    assert plant.blocked(torch.tensor([[0.5, 0.5], [0.5, 0.75], [1.2, 0.5]], dtype=F64)).tolist() == [True, False, True]
+    with pytest.raises(ValueError, match="plant.walls"):
+        Rotation2D(walls=[[0.5, 0.4, 0.0, 1.0]])
+    copy = plant.with_params(rotation=0.0)
+    assert copy.walls == plant.walls
+
+
+# ------------------------------------------------------------------------------------ the experiment
+def _compose(overrides: list[str]):
+    with hydra.initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return hydra.compose("train", overrides=["experiment=pda_obstacles", "output.tensorboard=false", *overrides])
+
+
+SMALL = ["network.units=40", "experiment.babbling_steps=10000", "experiment.pairs=40"]
+
+
+def test_pda_obstacles_end_to_end_learns(tmp_path):
+    cfg = _compose(SMALL)
+    metrics = run_pda_obstacles(cfg, tmp_path)
+    # 40 nodes, 10 000 babbling steps, seed 0: measured 0.875 with the wall's GCs inhibited (0.40 without).
+    # Under-trained maps stay below the threshold (measured: 300 steps 0.575, 1000 steps 0.725, 3000 steps
+    # 0.70; big cells make some pairs easy), so ≥ 0.8 means the map was learnt
+    assert metrics["success_rate"] >= 0.8
+    assert metrics["success_rate"] > metrics["success_rate_no_inhibition"]
+    assert metrics["units"] == 40 and metrics["edges"] > 40 and metrics["babbling_steps"] == 10000
+    for key in ("success_rate_new_obstacle", "median_steps", "median_path_ratio", "wall_s"):
+        assert metrics[key] is None or math.isfinite(metrics[key])
+    for name in ("metrics.json", "config.yaml", "checkpoint.pt", "pda_obstacles.png"):
+        assert (tmp_path / name).is_file(), name
+    ckpt = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert ckpt["model_class"] == "sdsnet.models.pda.PDAMap" and ckpt["controller_state"] == {}
+    restored = PDAMap(2, 2, [0.0, 0.0], [1.0, 1.0], units=40)
+    restored.load_state_dict(ckpt["model_state"])
+    assert restored.num_edges() == metrics["edges"]
+
+
+def test_pda_obstacles_deterministic_and_validated(tmp_path):
+    tiny = ["network.units=20", "experiment.babbling_steps=2000", "experiment.pairs=10", "output.figure=false"]
+    tiny.append("output.checkpoint=false")
+    a = run_pda_obstacles(_compose(tiny), tmp_path / "a")
+    b = run_pda_obstacles(_compose(tiny), tmp_path / "b")
+    for key in a:
+        if key not in ("wall_s", "learn_s"):
+            assert a[key] == b[key], key
+    for override, key in [
+        ("experiment.babbling_steps=0", "experiment.babbling_steps"),
+        ("experiment.inhibition=walls", "experiment.inhibition"),
+        ("experiment.walls=[[0.5,0.4,0.0,0.7]]", "experiment.walls"),
+        ("experiment.tau=-0.05", "experiment.tau"),
+        ("network.units=1", "network.units"),
+    ]:
+        with pytest.raises(ValueError, match=key.replace(".", r"\.")):
+            run_pda_obstacles(_compose([*tiny, override]), tmp_path / "bad")
+    assert not (tmp_path / "bad" / "metrics.json").exists()
