@@ -9,15 +9,16 @@ defaults:
 experiment:
   name: param_efficiency
   runner: sdsnet.run.param_efficiency.run
-  precision_pct: 1.0            # the precision whose unit counts are compared (max phase-end |e_c1|)
+  precision_pct: [1.0, 0.1]     # precisions whose unit counts are compared (max phase-end |e_c1|, %)
   train:
     episodes: 6
     eval_every: 0
     checkpoint_every: 0
   sweep:                        # network config -> the key that sets its size, and the values
-    rbf: {key: units, values: [4, 16, 64, 256, 1024]}
-    cmac: {key: resolution, values: [2, 3, 4, 8, 16]}
+    rbf: {key: units, values: [4, 9, 16, 64, 256]}     # RLS over units·(n+1) features: 256 is ~10 s
+    cmac: {key: resolution, values: [2, 3, 4, 8, 16]}  # units = cells of the 16 tilings
     llm: {key: units, values: [4, 16, 64, 256]}
+    pda: {key: units, values: [9, 16, 36, 64, 150]}
   cases:
     learned_feedback: {perturbed: false}
     learned_no_feedback: {perturbed: false}

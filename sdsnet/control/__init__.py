@@ -1,6 +1,19 @@
-"""Speed fields, the static controller and the SDS controller."""
+"""Speed fields, the static and SDS controllers, and the controllers SDS is compared with."""
 
+from sdsnet.control.baselines import DisturbanceObserver, FeedbackErrorLearning, PIController, TimeDelayControl
 from sdsnet.control.controllers import Controller, SDSController, StaticController
+from sdsnet.control.second_order import SecondOrderField
 from sdsnet.control.speed_field import ProportionalField, SpeedField
 
-__all__ = ["Controller", "SDSController", "StaticController", "SpeedField", "ProportionalField"]
+__all__ = [
+    "Controller",
+    "SDSController",
+    "StaticController",
+    "SpeedField",
+    "ProportionalField",
+    "SecondOrderField",
+    "PIController",
+    "DisturbanceObserver",
+    "TimeDelayControl",
+    "FeedbackErrorLearning",
+]

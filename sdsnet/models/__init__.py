@@ -1,6 +1,21 @@
-"""Inverse-dynamics models ``p(q, q̇) -> u``."""
+"""Inverse-dynamics models ``p(q, q̇) -> u``: the analytic inverse and the networks learnt online."""
 
 from sdsnet.models.analytic import AnalyticInverse
-from sdsnet.models.base import InverseModel, MixedInverse
+from sdsnet.models.base import InverseModel, LearnedInverse, MixedInverse
+from sdsnet.models.cmac import CMACInverse
+from sdsnet.models.llm import LLMInverse
+from sdsnet.models.mlp import MLPInverse
+from sdsnet.models.pda import PDAMap
+from sdsnet.models.rbf import RBFInverse
 
-__all__ = ["InverseModel", "MixedInverse", "AnalyticInverse"]
+__all__ = [
+    "InverseModel",
+    "LearnedInverse",
+    "MixedInverse",
+    "AnalyticInverse",
+    "RBFInverse",
+    "CMACInverse",
+    "LLMInverse",
+    "MLPInverse",
+    "PDAMap",
+]

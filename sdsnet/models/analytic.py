@@ -13,8 +13,9 @@ class AnalyticInverse(InverseModel):
 
     The model plant's parameters are the module's buffers (so a checkpoint holds them and a
     ``load_state_dict`` restores them); giving a plant with wrong parameters makes the paper's
-    "approximate model". ``A⁻`` is the exact inverse for ``m = n`` and the least-norm right inverse
-    ``Aᵀ(AAᵀ)⁻¹`` for ``m > n``.
+    "approximate model". ``A⁻`` is the exact inverse for ``m = n``, the least-norm right inverse
+    ``Aᵀ(AAᵀ)⁻¹`` for ``m > n`` and the least-squares left inverse for ``m < n`` (a mechanical plant
+    in phase space: ``p(x, ẋ) = M̂ q̈ + ĥ``).
     """
 
     def __init__(self, plant: ControlAffinePlant) -> None:

@@ -211,6 +211,27 @@ class PDAMap(LearnedInverse):
         """Number of (undirected) geometrical connections."""
         return int(self.adjacency.sum().item()) // 2
 
+    def figure(self, state_names: Sequence[str] = ("q1", "q2")):  # noqa: ANN201 - a matplotlib Figure
+        """The GDL nodes and geometrical connections over the first two state coordinates."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        w = self.nodes_q().detach().cpu().numpy()
+        count = self.node_count.detach().cpu().numpy()
+        fig, ax = plt.subplots(figsize=(5.5, 5))
+        i, j = np.nonzero(np.triu(self.adjacency.detach().cpu().numpy()))
+        for a, b in zip(i, j):
+            ax.plot(w[[a, b], 0], w[[a, b], 1 if self.n > 1 else 0], color="0.7", lw=0.7)
+        sc = ax.scatter(w[:, 0], w[:, 1 if self.n > 1 else 0], c=np.log1p(count), s=14, cmap="viridis", zorder=3)
+        fig.colorbar(sc, ax=ax, label="log(1 + samples)")
+        ax.set_xlabel(state_names[0])
+        ax.set_ylabel(state_names[1] if len(state_names) > 1 else "")
+        ax.set_title(f"PDA map: {self.num_nodes} GDL nodes, {self.num_edges()} GCs")
+        fig.tight_layout()
+        return fig
+
     def nodes_q(self) -> Tensor:
         """Prototypes ``w_i`` in ``q`` coordinates: ``(N, n)``."""
         low = self.region_low.to(self.prototypes.dtype)

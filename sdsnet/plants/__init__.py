@@ -1,7 +1,9 @@
 """Batched control-affine plants."""
 
+from sdsnet.plants.arm import TwoLinkArm
 from sdsnet.plants.base import ControlAffinePlant
 from sdsnet.plants.bioreactor import Bioreactor
 from sdsnet.plants.linear import LinearPlant
+from sdsnet.plants.rotation2d import Rotation2D
 
-__all__ = ["ControlAffinePlant", "Bioreactor", "LinearPlant"]
+__all__ = ["ControlAffinePlant", "Bioreactor", "LinearPlant", "TwoLinkArm", "Rotation2D"]

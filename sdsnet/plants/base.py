@@ -17,7 +17,8 @@ class ControlAffinePlant(ABC):
 
     Contract for subclasses:
 
-    * class attributes ``state_names`` (n names), ``control_names`` (m names, ``m ≥ n``),
+    * class attributes ``state_names`` (n names), ``control_names`` (m names; ``m ≥ n`` with ``rank A = n`` for a
+      strongly controllable plant, or ``m < n`` for a mechanical plant in phase space),
       ``defaults`` (parameter name -> nominal value), ``param_ranges`` (name -> (low, high), open
       interval, used to validate values), ``domain_low`` / ``domain_high`` (n floats, the open box in
       which the plant is valid; ``±inf`` allowed);

@@ -75,6 +75,11 @@ class LinearPlant(ControlAffinePlant):
     def A(self, q: Tensor) -> Tensor:
         return self.param("A")
 
+    def solve_input(self, q: Tensor, r: Tensor) -> Tensor:
+        """``A⁺ r`` with the Moore–Penrose inverse of the constant ``A`` (one small SVD per call,
+        instead of a batched solve over an expanded matrix): ``(B, m)``."""
+        return (torch.linalg.pinv(self.param("A")) @ r.unsqueeze(-1)).squeeze(-1)
+
     def transition(self, t: float) -> Tensor:
         """``exp(B t)``: the closed-form state transition, ``(B or 1, n, n)``."""
         return torch.linalg.matrix_exp(self.param("B") * t)

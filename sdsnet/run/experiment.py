@@ -35,6 +35,29 @@ def _simulate(cfg: DictConfig, setup: Setup) -> RolloutResult:
         )
 
 
+def _table(setup: Setup, runs: dict[str, dict]) -> list[dict]:
+    """One row per case: what it is (model, feedback, true-plant parameters) and its worst phase-end error."""
+    rows = []
+    for c in setup.cases:
+        m = runs[c.name]
+        worst = None
+        if not m["diverged"]:
+            worst = [max(abs(p[j]) for p in m["phase_end_error_pct"]) for j in range(len(setup.plant.state_names))]
+        overrides = {**(c.plant_params or {}), **{f"{k}_scale": v for k, v in (c.plant_scale or {}).items()}}
+        rows.append(
+            {
+                "case": c.name,
+                "model": c.model,
+                "feedback": c.feedback,
+                "perturbed": c.perturbed,
+                "plant": overrides,
+                "max_abs_phase_end_error_pct": worst,
+                "diverged": m["diverged"],
+            }
+        )
+    return rows
+
+
 def _write_outputs(cfg: DictConfig, setup: Setup, result: RolloutResult, out_dir: Path, extra: dict) -> dict:
     """metrics.json, the figure, TensorBoard events, the resolved config and the checkpoint."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -44,6 +67,7 @@ def _write_outputs(cfg: DictConfig, setup: Setup, result: RolloutResult, out_dir
     metrics = {
         "experiment": str(cfg.experiment.name),
         "runs": runs,
+        "table": _table(setup, runs),
         "env_steps_per_s": round(result.env_steps_per_s, 1),
         **extra,
     }
@@ -215,7 +239,10 @@ def evaluate(cfg: DictConfig, out_dir: Path | str) -> dict:
         raise CheckpointError(f"checkpoint {cfg.checkpoint}: model tensors do not fit the network: {first}") from exc
     log.info("evaluating %s on %s (%s)", cfg.checkpoint, cfg.experiment.name, setup.perturbation.describe())
     result = _simulate(cfg, setup)
-    eval_cfg = OmegaConf.merge(cfg, {"network": net_cfg, "controller": ctl_cfg})
+    eval_cfg = cfg.copy()
+    with open_dict(eval_cfg):  # the network and controller that actually ran: the checkpoint's
+        eval_cfg.network = net_cfg
+        eval_cfg.controller = ctl_cfg
     metrics = _write_outputs(eval_cfg, setup, result, out_dir, {"checkpoint": str(cfg.checkpoint)})
     log.info("\n%s", format_table(metrics["runs"], setup.plant.state_names))
     return metrics

@@ -426,7 +426,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         fig.savefig(out_dir / f"{cfg.experiment.name}.png", dpi=110)
     plt.close(fig)
     if hasattr(network, "figure"):
-        gfig = network.figure()
+        gfig = network.figure(nominal.state_names)
         logger.figure("figures/network", gfig)
         if bool(cfg.output.figure):
             gfig.savefig(out_dir / "network.png", dpi=110)

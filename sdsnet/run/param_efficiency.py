@@ -53,12 +53,19 @@ def units_for(rows: list[dict], column: str, precision: float) -> int | None:
     return min(ok) if ok else None
 
 
+def precisions(cfg: DictConfig) -> list[float]:
+    """``experiment.precision_pct``: one value or a list, each > 0."""
+    raw = cfg.experiment.precision_pct
+    values = list(raw) if OmegaConf.is_list(raw) else [raw]
+    if not values or not all(isinstance(v, (int, float)) and v > 0 for v in values):
+        raise ValueError(f"experiment.precision_pct={raw} must be a number > 0 or a list of them")
+    return [float(v) for v in values]
+
+
 def prepare(cfg: DictConfig) -> list[tuple[str, object, object]]:
     """Validate the sweep and build one learner per (network, size), before any learning."""
     sweep = OmegaConf.to_container(cfg.experiment.sweep, resolve=True)
-    precision = float(cfg.experiment.precision_pct)
-    if not precision > 0:
-        raise ValueError(f"experiment.precision_pct={precision} must be > 0")
+    precisions(cfg)
     if not isinstance(sweep, dict) or not sweep:
         raise ValueError("experiment.sweep: needs {network: {key: ..., values: [...]}} entries")
     learners = []
@@ -83,7 +90,7 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     learners = prepare(cfg)  # a bad value fails here, before any learning
     sweep = OmegaConf.to_container(cfg.experiment.sweep, resolve=True)
-    precision = float(cfg.experiment.precision_pct)
+    levels = precisions(cfg)
     (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     logger = RunLogger(out_dir / "tensorboard", enabled=bool(cfg.output.tensorboard))
     logger.text("config", "```yaml\n" + OmegaConf.to_yaml(cfg, resolve=True) + "\n```")
@@ -128,18 +135,20 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
             row["wall_s"],
         )
 
-    ratios = {}
+    ratios: dict[str, list[dict]] = {}
     for name in sweep:
         net_rows = [r for r in rows if r["network"] == name]
-        n_sds = units_for(net_rows, "sds_max_abs_error_pct", precision)
-        n_static = units_for(net_rows, "static_max_abs_error_pct", precision)
         largest = max(r["units"] for r in net_rows)
-        entry = {"precision_pct": precision, "units_sds": n_sds, "units_static": n_static, "ratio": None}
-        if n_sds is not None and n_static is not None:
-            entry["ratio"] = n_static / n_sds
-        elif n_sds is not None:  # the static controller never got there: the ratio exceeds this bound
-            entry["ratio_lower_bound"] = largest / n_sds
-        ratios[name] = entry
+        ratios[name] = []
+        for precision in levels:
+            n_sds = units_for(net_rows, "sds_max_abs_error_pct", precision)
+            n_static = units_for(net_rows, "static_max_abs_error_pct", precision)
+            entry = {"precision_pct": precision, "units_sds": n_sds, "units_static": n_static, "ratio": None}
+            if n_sds is not None and n_static is not None:
+                entry["ratio"] = n_static / n_sds
+            elif n_sds is not None:  # the static controller never got there: the ratio exceeds this bound
+                entry["ratio_lower_bound"] = largest / n_sds
+            ratios[name].append(entry)
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -152,7 +161,8 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
             pts = [(r["units"], max(r[col], 1e-6)) for r in net_rows if r[col] is not None]
             if pts:
                 ax.loglog(*zip(*pts), style, color=colors[i % len(colors)], label=f"{name} {label}")
-    ax.axhline(precision, color="0.5", lw=0.8, ls=":")
+    for precision in levels:
+        ax.axhline(precision, color="0.5", lw=0.8, ls=":")
     ax.set_xlabel("units")
     ax.set_ylabel("max phase-end |error c1| (%)")
     ax.set_title("tracking error vs units: SDS (solid) and static (dashed)")
@@ -176,5 +186,5 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
         sds = "—" if r["sds_max_abs_error_pct"] is None else f"{r['sds_max_abs_error_pct']:.4f}"
         sta = "—" if r["static_max_abs_error_pct"] is None else f"{r['static_max_abs_error_pct']:.3f}"
         lines.append(f"{r['network']:<8}{r['units']:>7}{sds:>16}{sta:>19}{r['network_error_rel']:>9.3f}")
-    log.info("\n%s\nunits ratio (static/SDS) at %.2f %%: %s", "\n".join(lines), precision, ratios)
+    log.info("\n%s\nunits ratio (static/SDS): %s", "\n".join(lines), ratios)
     return metrics
