@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import hydra
 import pytest
 import torch
 from conftest import assert_no_nan, compose_cfg, load_metrics
@@ -179,12 +180,12 @@ def test_payload_schedule_per_element():
     "override, match",
     [
         (
-            "experiment.payload.grasp_s=7.0",
-            r"experiment\.payload\.grasp_s=7\.0 is outside the episode: allowed \[0, 6\.0\)",
+            "perturbation.grasp_s=7.0",
+            r"perturbation\.grasp_s=7\.0 is outside the episode: allowed \[0, 6\.0\)",
         ),
-        ("experiment.payload.release_s=9.0", r"experiment\.payload\.release_s=9\.0 is outside the episode"),
-        ("experiment.payload.release_s=1.0", r"experiment\.payload\.release_s=1\.0 must be after"),
-        ("experiment.payload.mass=-2.0", r"experiment\.payload\.mass=-2\.0 is outside the allowed range \[0, inf\)"),
+        ("perturbation.release_s=9.0", r"perturbation\.release_s=9\.0 is outside the episode"),
+        ("perturbation.release_s=1.0", r"perturbation\.release_s=1\.0 must be after"),
+        ("perturbation.mass=-2.0", r"perturbation\.mass=-2\.0 is outside the allowed range \[0, inf\)"),
         ("plant.params.l1=-1.0", r"plant\.params\.l1"),
         ("experiment.tip_targets=[[1.0,0.5],[3.0,0.0]]", r"experiment\.tip_targets\[1\].*outside the arm's reach"),
         ("experiment.q0=[0.0,0.0,0.0]", r"experiment\.q0"),
@@ -202,9 +203,11 @@ def test_bad_grasp_config_fails_before_running(override, match, tmp_path):
 
 
 def test_payload_unknown_key(tmp_path):
-    cfg = compose_cfg(["experiment=arm_grasp", "+experiment.payload.masss=1.0"], tmp_path)
+    cfg = compose_cfg(["experiment=arm_grasp", "perturbation=none", "+experiment.payload.masss=1.0"], tmp_path)
     with pytest.raises(ValueError, match=r"experiment\.payload: unknown key\(s\) \['masss'\]"):
         build_grasp(cfg)
+    with pytest.raises(hydra.errors.ConfigCompositionException, match="masss"):
+        compose_cfg(["experiment=arm_grasp", "perturbation.masss=1.0"], tmp_path)
 
 
 # --------------------------------------------------------------------------------------------- SPEC §2.3 demo

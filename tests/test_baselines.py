@@ -162,7 +162,7 @@ def test_compare_runner_small(tmp_path):
             "experiment.controllers=[static,sds,pi,dob,tdc]",
             # a 2 s arm episode: grasp at 0.5 s, release at 1.5 s, target switch at 1 s
             "experiment.benchmarks.arm_grasp.overrides=['controller.gain=50.0','experiment.phase_s=1.0',"
-            "'experiment.payload.grasp_s=0.5','experiment.payload.release_s=1.5']",
+            "'perturbation.grasp_s=0.5','perturbation.release_s=1.5']",
             "experiment.fel.pretrain_samples=500",
         ],
         tmp_path,

@@ -22,12 +22,13 @@ def _experiment_for(group: str, option: str) -> str:
     perturbations are written for one plant); the default experiment otherwise."""
     if group == "experiment":
         return option
-    if group == "plant":
-        target = compose_cfg([f"plant={option}"]).plant._target_
+    if group in ("plant", "perturbation"):  # an experiment written for that plant / perturbation
+        target = compose_cfg([f"{group}={option}"])[group]._target_
         for exp in [DEFAULT_EXPERIMENT, *EXPERIMENTS]:
-            if compose_cfg([f"experiment={exp}"]).plant._target_ == target:
+            if compose_cfg([f"experiment={exp}"])[group]._target_ == target:
                 return exp
-        pytest.fail(f"no shipped experiment uses plant={option}")
+        if group == "plant":
+            pytest.fail(f"no shipped experiment uses plant={option}")
     if group == "network" and is_learned(compose_cfg([f"network={option}"]).network):
         return LEARNING_EXPERIMENT  # a learned network needs an experiment that learns it
     return DEFAULT_EXPERIMENT
@@ -98,6 +99,10 @@ BAD_VALUES = [
     (["plant.params.gamma=-1"], "plant.params.gamma"),
     (["plant.u_low=[0.0]"], "plant.u_low"),
     (["controller.velocity=sideways"], "controller.velocity"),
+    # payload events: a plant without a payload, an event outside the episode, a negative mass
+    (["experiment=robustness", "perturbation=payload"], "perturbation=payload"),
+    (["experiment=arm_grasp", "perturbation.grasp_s=10"], "perturbation.grasp_s"),
+    (["experiment=arm_grasp", "perturbation.mass=-1"], "perturbation.mass"),
 ]
 
 

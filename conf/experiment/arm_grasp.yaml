@@ -10,6 +10,12 @@
 defaults:
   - override /network: analytic   # the arm's analytic inverse (a learned arm network needs a region)
   - override /plant: arm
+  - override /perturbation: payload   # the events of the true plant, unknown to the model
+
+perturbation:
+  mass: 2.0                       # kg, added to the tip (one value per case allowed)
+  grasp_s: 2.0                    # s from the episode start
+  release_s: 4.0                  # s; null = held to the end
 
 controller:
   gain: 50.0                      # Λ (1/s) for cases without their own gain
@@ -32,10 +38,6 @@ experiment:
   elbow: down                     # inverse-kinematics branch for tip_targets: down (q2 < 0) | up
   phase_s: 3.0                    # target switch at 3 s, episode 6 s
   settle_threshold_pct: 2.0       # settle time: max joint error below 0.02 rad (error in % of 1 rad)
-  payload:                        # the perturbation: events of the true plant, unknown to the model
-    mass: 2.0                     # kg, added to the tip (one value per case allowed)
-    grasp_s: 2.0                  # s from the episode start
-    release_s: 4.0                # s; null = held to the end
   cases:                          # each also runs as its exact-model reference twin in the same batch
     static: {model: network, feedback: false}
     sds_gain_25: {model: network, gain: 25.0}

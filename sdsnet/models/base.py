@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 
 import torch
 from torch import Tensor, nn
@@ -161,6 +162,22 @@ class LearnedInverse(InverseModel):
         key = prefix + "generator_state"
         if key in state_dict:
             self.generator.set_state(state_dict[key].detach().cpu().clone())
+
+    def learn_in_region(
+        self, x: Tensor, q: Tensor, qdot: Tensor, u: Tensor, step: Callable[[Tensor, Tensor, Tensor], dict]
+    ) -> dict[str, float]:
+        """``step(q, qdot, u)`` on the pairs whose normalised location ``x: (B, d)`` lies in [0, 1]^d.
+
+        Clamping the others would credit their actions to the boundary units. ``loss`` covers the
+        whole batch (before the step); ``outside`` is the fraction of pairs left out.
+        """
+        inside = ((x >= 0) & (x <= 1)).all(-1)
+        if bool(inside.all()):
+            return {**step(q, qdot, u), "outside": 0.0}
+        with torch.no_grad():
+            loss = float((self(q, qdot) - u).pow(2).mean())
+        stats = step(q[inside], qdot[inside], u[inside]) if bool(inside.any()) else {}
+        return {**stats, "loss": loss, "outside": 1.0 - float(inside.to(u.dtype).mean())}
 
     def normalise_q(self, q: Tensor) -> Tensor:
         """``q`` mapped to [0, 1]ⁿ over the operating region (not clamped): ``(B, n)``."""

@@ -133,17 +133,9 @@ class CMACInverse(LearnedInverse):
 
     # ----------------------------------------------------------------------------- learning
     def learn(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
-        """One step from the pairs whose location lies in the region box (clamping the others would
-        credit their actions to the boundary units); ``loss`` covers the whole batch, ``outside`` is
-        the fraction of pairs left out."""
+        """One ``_step`` from the pairs whose location lies in the region box (``learn_in_region``)."""
         x = self._location(q, qdot)
-        inside = ((x >= 0) & (x <= 1)).all(-1)
-        if bool(inside.all()):
-            return {**self._step(q, qdot, u), "outside": 0.0}
-        with torch.no_grad():
-            loss = float((self(q, qdot) - u).pow(2).mean())
-        stats = self._step(q[inside], qdot[inside], u[inside]) if bool(inside.any()) else {}
-        return {**stats, "loss": loss, "outside": 1.0 - float(inside.to(u.dtype).mean())}
+        return self.learn_in_region(x, q, qdot, u, self._step)
 
     def _step(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
         cells, z, coords = self._active(q, qdot)

@@ -150,17 +150,9 @@ class LLMInverse(LearnedInverse):
         return torch.exp(-rank / sigma)
 
     def learn(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
-        """One step from the pairs whose location lies in the region box (clamping the others would
-        credit their actions to the boundary units); ``loss`` covers the whole batch, ``outside`` is
-        the fraction of pairs left out."""
+        """One ``_step`` from the pairs whose location lies in the region box (``learn_in_region``)."""
         x = self.normalise_q(q) if self.input == "affine" else self.features_input(q, qdot)
-        inside = ((x >= 0) & (x <= 1)).all(-1)
-        if bool(inside.all()):
-            return {**self._step(q, qdot, u), "outside": 0.0}
-        with torch.no_grad():
-            loss = float((self(q, qdot) - u).pow(2).mean())
-        stats = self._step(q[inside], qdot[inside], u[inside]) if bool(inside.any()) else {}
-        return {**stats, "loss": loss, "outside": 1.0 - float(inside.to(u.dtype).mean())}
+        return self.learn_in_region(x, q, qdot, u, self._step)
 
     def _step(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
         eps, eps_out, sigma = self.rate("eps"), self.rate("eps_out"), self.rate("sigma")

@@ -34,21 +34,29 @@ class Perturbation:
         """One line for logs and tables."""
         return "none"
 
+    def check_episode(self, plant: ControlAffinePlant, episode_s: float, batch: int) -> None:
+        """Check time-dependent parts against an episode of ``episode_s`` seconds (default: none)."""
+
+    def schedule(self, plant: ControlAffinePlant, perturbed: list[bool]):  # noqa: ANN201
+        """A ``plant_schedule(t)`` for ``rollout`` (events during the episode), or ``None``."""
+        return None
+
 
 class NoPerturbation(Perturbation):
     """Model and plant are the same.
 
-    Accepts the keys of ``ParameterMismatch`` so that ``perturbation=none`` can be combined with an
-    experiment that configures a mismatch (``experiment=fig3 perturbation=none`` runs Fig. 3 with
-    an exact model); the values are ignored, and ``describe`` says so.
+    Accepts the keys of ``ParameterMismatch`` and ``PayloadPerturbation`` so that
+    ``perturbation=none`` can be combined with an experiment that configures one
+    (``experiment=fig3 perturbation=none`` runs Fig. 3 with an exact model); the values are
+    ignored, and ``describe`` says so.
     """
 
     def __init__(self, **ignored: object) -> None:
-        allowed = {"model_params", "model_scale", "plant_params", "plant_scale"}
+        allowed = {"model_params", "model_scale", "plant_params", "plant_scale", "mass", "grasp_s", "release_s"}
         unknown = sorted(set(ignored) - allowed)
         if unknown:
             raise ValueError(f"perturbation: unknown key(s) {unknown} for none; allowed: {sorted(allowed)}")
-        self.ignored = {k: v for k, v in ignored.items() if v}
+        self.ignored = {k: v for k, v in ignored.items() if v is not None and v != {}}
 
     def describe(self) -> str:
         return "none" + (f" (ignoring {sorted(self.ignored)})" if self.ignored else "")

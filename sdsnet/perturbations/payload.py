@@ -10,6 +10,7 @@ from torch import Tensor
 
 from sdsnet.models.analytic import AnalyticInverse
 from sdsnet.models.base import InverseModel
+from sdsnet.perturbations.mismatch import Perturbation
 from sdsnet.plants.base import ControlAffinePlant
 
 _EPS = 1e-9  # control instants k·Δt_c are compared with event times to this tolerance (s)
@@ -144,3 +145,43 @@ class InformedInverse(InverseModel):
         current = self.schedule.payload.to(self.base.device, self.base.dtype)
         self.inner.payload = torch.where(self.knows, current, self.base)
         return self.inner(q, qdot)
+
+
+class PayloadPerturbation(Perturbation):
+    """``perturbation=payload``: a payload grasped and released during the episode, unknown to the model.
+
+    ``mass`` kg is added to the true plant's ``payload`` from ``grasp_s`` to ``release_s`` in the
+    episodes marked ``perturbed``; the model keeps the nominal payload. The plant must have a
+    ``payload`` parameter (``plant=arm``); the events must lie inside the episode.
+    """
+
+    def __init__(
+        self,
+        mass: float | Sequence[float] = 2.0,
+        grasp_s: float | Sequence[float] = 2.0,
+        release_s: float | Sequence[float] | None = 4.0,
+    ) -> None:
+        self.events = PayloadEvents(mass, grasp_s, release_s, key="perturbation")
+
+    def validate(self, nominal: ControlAffinePlant) -> None:
+        if "payload" not in nominal.params:
+            raise ValueError(
+                f"perturbation=payload: {type(nominal).__name__} has no payload parameter; allowed: a plant "
+                "with one, e.g. plant=arm"
+            )
+
+    def check_episode(self, plant: ControlAffinePlant, episode_s: float, batch: int) -> None:
+        self.events.validate(plant, episode_s, batch)
+
+    def schedule(self, plant: ControlAffinePlant, perturbed: list[bool]) -> PayloadSchedule:
+        mask = torch.tensor(perturbed, dtype=torch.float64)
+        events = PayloadEvents(
+            (self.events.mass.expand(mask.shape[0]) * mask).tolist(),
+            self.events.grasp_s.expand(mask.shape[0]).tolist(),
+            [None if math.isinf(r) else r for r in self.events.release_s.expand(mask.shape[0]).tolist()],
+            key="perturbation",
+        )
+        return PayloadSchedule(events, plant, mask.shape[0])
+
+    def describe(self) -> str:
+        return self.events.describe()

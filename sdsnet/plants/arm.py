@@ -91,18 +91,8 @@ class TwoLinkArm(ControlAffinePlant):
             if bool((t < 0).any()):
                 raise ValueError(f"plant.params.{name}={t.tolist()} is outside the allowed range [0, inf)")
 
-    def with_params(self, **values: ParamValue) -> TwoLinkArm:
-        merged: dict[str, ParamValue] = dict(self.params)
-        merged.update(values)
-        return TwoLinkArm(
-            params=merged,
-            u_low=self.u_low.tolist(),
-            u_high=self.u_high.tolist(),
-            dtype=self.dtype,
-            device=self.device,
-            max_angle=self.max_angle,
-            max_speed=self.max_speed,
-        )
+    def init_options(self) -> dict[str, object]:
+        return {"max_angle": self.max_angle, "max_speed": self.max_speed}
 
     # ----------------------------------------------------------------- rigid-body terms
     def _col(self, name: str) -> Tensor:

@@ -127,8 +127,12 @@ class ControlAffinePlant(ABC):
         """A scalar parameter as a ``(B or 1, 1)`` column, to broadcast against ``q: (B, n)``."""
         return self.param(name).reshape(-1, 1)
 
+    def init_options(self) -> dict[str, object]:
+        """Constructor arguments beyond params, box, dtype and device (e.g. a domain size), for copies."""
+        return {}
+
     def with_params(self, **values: ParamValue) -> ControlAffinePlant:
-        """A copy with some parameters replaced (same class, actuator box, dtype and device)."""
+        """A copy with some parameters replaced (same class, actuator box, dtype, device, options)."""
         merged: dict[str, ParamValue] = dict(self.params)
         merged.update(values)
         return type(self)(
@@ -137,6 +141,7 @@ class ControlAffinePlant(ABC):
             u_high=self.u_high.tolist(),
             dtype=self.dtype,
             device=self.device,
+            **self.init_options(),
         )
 
     def stacked(self, per_element: Sequence[Mapping[str, ParamValue]]) -> ControlAffinePlant:

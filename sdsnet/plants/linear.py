@@ -57,17 +57,8 @@ class LinearPlant(ControlAffinePlant):
     def param_shape(self, name: str) -> tuple[int, ...]:
         return self._shapes[name]
 
-    def with_params(self, **values: ParamValue) -> LinearPlant:
-        merged: dict[str, ParamValue] = dict(self.params)
-        merged.update(values)
-        return LinearPlant(
-            params=merged,
-            u_low=self.u_low.tolist(),
-            u_high=self.u_high.tolist(),
-            dtype=self.dtype,
-            device=self.device,
-            domain_radius=self.domain_radius,
-        )
+    def init_options(self) -> dict[str, object]:
+        return {"domain_radius": self.domain_radius}
 
     def b(self, q: Tensor) -> Tensor:
         return (self.param("B") @ q.unsqueeze(-1)).squeeze(-1)

@@ -62,17 +62,8 @@ class Rotation2D(ControlAffinePlant):
         super().__init__(params, u_low=u_low, u_high=u_high, dtype=dtype, device=device)
         self.walls = as_rects(walls, "plant.walls")
 
-    def with_params(self, **values: ParamValue) -> Rotation2D:
-        merged: dict[str, ParamValue] = dict(self.params)
-        merged.update(values)
-        return Rotation2D(
-            params=merged,
-            u_low=self.u_low.tolist(),
-            u_high=self.u_high.tolist(),
-            dtype=self.dtype,
-            device=self.device,
-            walls=self.walls,
-        )
+    def init_options(self) -> dict[str, object]:
+        return {"walls": self.walls}
 
     def with_walls(self, walls: Sequence[Sequence[float]] | None) -> Rotation2D:
         """A copy with another list of walls (same parameters, box, dtype and device)."""

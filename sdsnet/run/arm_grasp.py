@@ -25,7 +25,7 @@ from torch import Tensor  # noqa: E402
 from sdsnet.control.controllers import Controller  # noqa: E402
 from sdsnet.models.base import InverseModel, MixedInverse  # noqa: E402
 from sdsnet.perturbations.mismatch import Perturbation  # noqa: E402
-from sdsnet.perturbations.payload import InformedInverse, PayloadEvents, PayloadSchedule  # noqa: E402
+from sdsnet.perturbations.payload import InformedInverse, PayloadEvents, PayloadPerturbation, PayloadSchedule  # noqa: E402
 from sdsnet.plants.base import ControlAffinePlant, _as_dtype  # noqa: E402
 from sdsnet.run.checkpoint import save_checkpoint  # noqa: E402
 from sdsnet.run.logger import RunLogger  # noqa: E402
@@ -120,7 +120,10 @@ def build_grasp(cfg: DictConfig, cases: list[Case] | None = None) -> GraspSetup:
     nominal.validate_state(setpoints, "experiment.setpoints")
     phase_s = float(exp.phase_s)
     episode_s = phase_s * setpoints.shape[0]
-    events = payload_events(exp.get("payload"))
+    if isinstance(perturbation, PayloadPerturbation):  # perturbation=payload
+        events = perturbation.events
+    else:  # the payload given with the experiment (experiment.payload), or none
+        events = payload_events(exp.get("payload"))
     events.validate(nominal, episode_s, len(cases))
 
     c = len(cases)

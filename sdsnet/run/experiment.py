@@ -32,6 +32,7 @@ def _simulate(cfg: DictConfig, setup: Setup) -> RolloutResult:
             record=True,
             measurement_noise=float(cfg.sim.measurement_noise),
             generator=generator,
+            plant_schedule=setup.plant_schedule(),
         )
 
 

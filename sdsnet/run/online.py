@@ -159,7 +159,9 @@ class Probe:
 def _evaluate(cfg: DictConfig, network: LearnedInverse, record: bool) -> tuple[RolloutResult, object]:
     setup = build(cfg, network=network)
     with torch.no_grad():
-        result = rollout(setup.plant, setup.controller, setup.protocol, record=record)
+        result = rollout(
+            setup.plant, setup.controller, setup.protocol, record=record, plant_schedule=setup.plant_schedule()
+        )
     return result, setup
 
 

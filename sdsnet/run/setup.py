@@ -48,6 +48,10 @@ class Setup:
     device: torch.device
     dtype: torch.dtype
 
+    def plant_schedule(self):  # noqa: ANN201 - Callable[[float], dict | None] | None
+        """The perturbation's events during an episode (a fresh ``rollout`` hook), or ``None``."""
+        return self.perturbation.schedule(self.plant, [c.perturbed for c in self.cases])
+
 
 def instantiate_checked(node: DictConfig, key: str, **kwargs: object) -> object:
     """``hydra.utils.instantiate`` that lets a constructor's ``ValueError`` through as a ``ValueError``.
@@ -208,6 +212,7 @@ def build(
         settle_threshold_pct=float(exp.settle_threshold_pct),
     )
     protocol.validate(plant)
+    perturbation.check_episode(plant, protocol.phase_s * protocol.setpoints.shape[0], batch)
     if float(cfg.sim.measurement_noise) < 0:
         raise ValueError(f"sim.measurement_noise={cfg.sim.measurement_noise} must be >= 0")
     return Setup(nominal, plant, network, model, controller, protocol, perturbation, cases, device, dtype)
