@@ -248,3 +248,20 @@ def test_arm_grasp_sds_ends_on_target(grasp_metrics):
         assert max(abs(e) for e in runs[case]["phase_end_error_rad"][-1]) < 1e-3
         assert runs[case]["settle_time_s"][-1] is not None
     assert max(abs(e) for e in runs["static"]["phase_end_error_rad"][0]) > 0.5  # the static sag under the load
+
+
+def test_with_params_rederives_inertias_from_new_masses_and_lengths():
+    """A changed link mass or length carries its uniform-rod inertia and mid-link centre of mass
+    along (a per-case plant_scale on m2 must build the same plant as a constructor argument)."""
+    from sdsnet.plants import TwoLinkArm
+
+    direct = TwoLinkArm(params={"m2": 2.0, "l1": 1.5})
+    copied = TwoLinkArm().with_params(m2=2.0, l1=1.5)
+    for name in ("I1", "I2", "lc1", "lc2"):
+        assert torch.equal(direct.params[name], copied.params[name]), name
+    assert float(copied.params["I2"]) == pytest.approx(2.0 / 12.0, abs=1e-15)
+    assert float(copied.params["lc1"]) == pytest.approx(0.75, abs=1e-15)
+    stacked = TwoLinkArm().stacked([{}, {"m2": 2.0}])
+    assert stacked.params["I2"].tolist() == pytest.approx([1.0 / 12.0, 2.0 / 12.0], abs=1e-15)
+    explicit = TwoLinkArm(params={"I2": 0.5}).with_params(m2=3.0)
+    assert float(explicit.params["I2"]) == 0.5  # a given inertia is kept

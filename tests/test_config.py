@@ -99,6 +99,11 @@ BAD_VALUES = [
     (["plant.params.gamma=-1"], "plant.params.gamma"),
     (["plant.u_low=[0.0]"], "plant.u_low"),
     (["controller.velocity=sideways"], "controller.velocity"),
+    # non-finite durations, clipping without an actuator box
+    (["experiment=fig3", "experiment.phase_s=inf"], "experiment.phase_s"),
+    (["experiment=fig3", "sim.control_dt=inf"], "sim.control_dt"),
+    (["experiment=fig3", "controller.clip=true"], "controller.clip"),
+    (["experiment=fig3", "+experiment.cases.x={model:network,gain:fast}"], "experiment.cases.x.gain"),
     # payload events: a plant without a payload, an event outside the episode, a negative mass
     (["experiment=robustness", "perturbation=payload"], "perturbation=payload"),
     (["experiment=arm_grasp", "perturbation.grasp_s=10"], "perturbation.grasp_s"),

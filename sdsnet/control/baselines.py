@@ -59,6 +59,11 @@ class _Baseline(SDSController):
     """Shared constructor and state of the baselines (the arguments of ``SDSController``)."""
 
     name = "baseline"
+    u_prev: Tensor | None = None  # the last applied control (DOB and TDC act on it)
+
+    def reset(self, q0: Tensor) -> None:
+        super().reset(q0)
+        self.u_prev = None
 
     def _gain_col(self) -> Tensor:
         return self.gain.reshape(-1, 1) if self.gain.dim() == 1 else self.gain

@@ -88,12 +88,12 @@ class SDSController(Controller):
         self.anti_windup = bool(anti_windup)
         self.u_low = None if u_low is None else torch.as_tensor(u_low, dtype=torch.float64)
         self.u_high = None if u_high is None else torch.as_tensor(u_high, dtype=torch.float64)
-        if self.clip and self.u_low is None and self.u_high is None:
-            raise ValueError("controller.clip=true needs an actuator box (plant.u_low / plant.u_high)")
+        finite = [t for t in (self.u_low, self.u_high) if t is not None and bool(torch.isfinite(t).any())]
+        if self.clip and not finite:
+            raise ValueError("controller.clip=true needs an actuator box: set plant.u_low and/or plant.u_high")
         self.needs_velocity = velocity == "exact"
         self.w: Tensor | None = None
         self.q_prev: Tensor | None = None
-        self.u_prev: Tensor | None = None
 
     def reset(self, q0: Tensor) -> None:
         batch = q0.shape[0]
@@ -106,7 +106,6 @@ class SDSController(Controller):
             self.u_high = self.u_high.to(q0.device, q0.dtype)
         self.w = torch.zeros(batch, self.model.m, dtype=q0.dtype, device=q0.device)
         self.q_prev = None
-        self.u_prev = None
 
     def _saturate(self, u: Tensor) -> Tensor:
         if not self.clip:
@@ -128,7 +127,7 @@ class SDSController(Controller):
                 raise ValueError("controller.velocity='exact' needs the measured velocity from the rollout")
             gain = self.gain.reshape(-1, 1) if self.gain.dim() == 1 else self.gain
             dw = self.control_dt * gain * (u_ff - self.model(q, qdot_hat))
-            if self.anti_windup and self.u_prev is not None:
+            if self.anti_windup:
                 raw = u_ff + self.w
                 high = self.u_high if self.u_high is not None else torch.full_like(raw[0], torch.inf)
                 low = self.u_low if self.u_low is not None else torch.full_like(raw[0], -torch.inf)
@@ -138,7 +137,6 @@ class SDSController(Controller):
             self.w = w_new if active is None else torch.where(active.unsqueeze(-1), w_new, self.w)
         u = self._saturate(u_ff + self.w)
         self.q_prev = q
-        self.u_prev = u
         return u
 
     def state_dict(self) -> dict[str, Tensor]:

@@ -73,14 +73,17 @@ class TwoLinkArm(ControlAffinePlant):
         if not (max_angle > 0 and max_speed > 0):
             raise ValueError(f"plant.max_angle={max_angle} and plant.max_speed={max_speed} must be > 0")
         params = dict(params or {})
+        self.derived: set[str] = set()  # parameters computed from others (re-derived by with_params)
         # derived defaults: centre of mass at mid-link, uniform-rod inertia (for the given m and l)
         for i in ("1", "2"):
             m = params.get("m" + i, self.defaults["m" + i])
             length = params.get("l" + i, self.defaults["l" + i])
             if "lc" + i not in params:
                 params["lc" + i] = torch.as_tensor(length, dtype=torch.float64) / 2.0
+                self.derived.add("lc" + i)
             if "I" + i not in params:
                 params["I" + i] = torch.as_tensor(m, dtype=torch.float64) * torch.as_tensor(length) ** 2 / 12.0
+                self.derived.add("I" + i)
         self.max_angle = float(max_angle)
         self.max_speed = float(max_speed)
         self.domain_low = (-self.max_angle,) * 2 + (-self.max_speed,) * 2
@@ -90,6 +93,19 @@ class TwoLinkArm(ControlAffinePlant):
             t = self.params[name]
             if bool((t < 0).any()):
                 raise ValueError(f"plant.params.{name}={t.tolist()} is outside the allowed range [0, inf)")
+
+    def with_params(self, **values: ParamValue) -> TwoLinkArm:
+        """A copy with some parameters replaced; derived centres of mass and inertias follow m and l."""
+        merged: dict[str, ParamValue] = {k: v for k, v in self.params.items() if k not in self.derived}
+        merged.update(values)
+        return TwoLinkArm(
+            params=merged,
+            u_low=self.u_low.tolist(),
+            u_high=self.u_high.tolist(),
+            dtype=self.dtype,
+            device=self.device,
+            **self.init_options(),
+        )
 
     def init_options(self) -> dict[str, object]:
         return {"max_angle": self.max_angle, "max_speed": self.max_speed}

@@ -145,9 +145,14 @@ class ControlAffinePlant(ABC):
         )
 
     def stacked(self, per_element: Sequence[Mapping[str, ParamValue]]) -> ControlAffinePlant:
-        """A batched copy: element i carries this plant's parameters updated with ``per_element[i]``."""
+        """A batched copy: element i carries this plant's parameters updated with ``per_element[i]``.
+
+        Only the parameters named in some ``per_element[i]`` become batched; the others stay shared
+        (a plant that derives parameters from others, like the arm's inertias, re-derives them).
+        """
+        names = [name for name in self.defaults if any(name in d for d in per_element)]
         values: dict[str, ParamValue] = {}
-        for name in self.defaults:
+        for name in names:
             base = self.params[name]
             if base.dim() > len(self.param_shape(name)):
                 raise ValueError(f"stacked: parameter {name} is already batched")

@@ -16,24 +16,10 @@ from sdsnet.run.checkpoint import CheckpointError, load_checkpoint, save_checkpo
 from sdsnet.run.figures import tracking_figure
 from sdsnet.run.logger import RunLogger
 from sdsnet.run.metrics import case_metrics, format_table, write_json
-from sdsnet.run.setup import Setup, build, is_learned
-from sdsnet.sim.rollout import RolloutResult, rollout
+from sdsnet.run.setup import Setup, build, is_learned, simulate
+from sdsnet.sim.rollout import RolloutResult
 
 log = logging.getLogger("sdsnet")
-
-
-def _simulate(cfg: DictConfig, setup: Setup) -> RolloutResult:
-    generator = torch.Generator(device="cpu").manual_seed(int(cfg.seed))
-    with torch.no_grad():
-        return rollout(
-            setup.plant,
-            setup.controller,
-            setup.protocol,
-            record=True,
-            measurement_noise=float(cfg.sim.measurement_noise),
-            generator=generator,
-            plant_schedule=setup.plant_schedule(),
-        )
 
 
 def _table(setup: Setup, runs: dict[str, dict]) -> list[dict]:
@@ -171,7 +157,7 @@ def run_tracking(cfg: DictConfig, out_dir: Path | str) -> dict:
         setup.nominal,
         setup.perturbation.describe(),
     )
-    result = _simulate(cfg, setup)
+    result = simulate(cfg, setup)
     metrics = _write_outputs(cfg, setup, result, out_dir, {})
     log.info("\n%s", format_table(metrics["runs"], setup.plant.state_names))
     log.info("%.3g env-steps/s; outputs in %s", result.env_steps_per_s, out_dir)
@@ -239,7 +225,7 @@ def evaluate(cfg: DictConfig, out_dir: Path | str) -> dict:
         first = str(exc).strip().splitlines()[0]
         raise CheckpointError(f"checkpoint {cfg.checkpoint}: model tensors do not fit the network: {first}") from exc
     log.info("evaluating %s on %s (%s)", cfg.checkpoint, cfg.experiment.name, setup.perturbation.describe())
-    result = _simulate(cfg, setup)
+    result = simulate(cfg, setup)
     eval_cfg = cfg.copy()
     with open_dict(eval_cfg):  # the network and controller that actually ran: the checkpoint's
         eval_cfg.network = net_cfg

@@ -6,7 +6,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import MISSING, dataclass, field
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -17,6 +17,7 @@ from tqdm import tqdm
 
 from sdsnet.analysis.sp import sp_lambda_min
 from sdsnet.control.controllers import Controller
+from sdsnet.control.speed_field import SpeedField
 from sdsnet.models.analytic import AnalyticInverse
 from sdsnet.models.base import LearnedInverse
 from sdsnet.perturbations.mismatch import Perturbation
@@ -24,10 +25,10 @@ from sdsnet.plants.base import ControlAffinePlant, _as_dtype
 from sdsnet.run.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from sdsnet.run.figures import tracking_figure
 from sdsnet.run.logger import RunLogger
-from sdsnet.run.metrics import case_metrics, format_table, write_json
-from sdsnet.run.setup import build, instantiate_checked, is_learned, make_network, resolve_device
+from sdsnet.run.metrics import _clean, case_metrics, format_table, write_json
+from sdsnet.run.setup import build, instantiate_checked, is_learned, make_network, resolve_device, simulate
 from sdsnet.sim.integrators import substeps
-from sdsnet.sim.rollout import RolloutResult, rollout
+from sdsnet.sim.rollout import RolloutResult
 
 log = logging.getLogger("sdsnet")
 
@@ -66,7 +67,29 @@ class TrainSettings:
         unknown = sorted(set(raw) - set(cls.__dataclass_fields__))
         if unknown:
             raise ValueError(f"experiment.train: unknown key(s) {unknown}; allowed: {sorted(cls.__dataclass_fields__)}")
+        missing = sorted(
+            k
+            for k, f in cls.__dataclass_fields__.items()
+            if k not in raw and f.default is MISSING and f.default_factory is MISSING
+        )
+        if missing:
+            raise ValueError(f"experiment.train: missing key(s) {missing}")
         s = cls(**raw)
+        for key in (
+            "episodes",
+            "batch",
+            "babble_hold_steps",
+            "grid_points",
+            "babble_episodes",
+            "eval_every",
+            "checkpoint_every",
+        ):
+            if isinstance(getattr(s, key), bool) or not isinstance(getattr(s, key), int):
+                raise ValueError(f"experiment.train.{key}={getattr(s, key)!r} must be an integer")
+        for key in ("episode_s", "exploration_noise"):
+            value = getattr(s, key)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"experiment.train.{key}={value!r} must be a finite number")
         for key in ("episodes", "batch", "babble_hold_steps", "grid_points"):
             if int(getattr(s, key)) < 1:
                 raise ValueError(f"experiment.train.{key}={getattr(s, key)} must be an integer >= 1")
@@ -122,7 +145,7 @@ class Probe:
     eigenvalue of ``D + Dᵀ`` over the grid.
     """
 
-    def __init__(self, plant: ControlAffinePlant, s: TrainSettings, field_gain: Tensor) -> None:
+    def __init__(self, plant: ControlAffinePlant, s: TrainSettings, speed_field: SpeedField) -> None:
         axes = [
             torch.linspace(lo, hi, s.grid_points, dtype=plant.dtype, device=plant.device)
             for lo, hi in zip(s.probe_low, s.probe_high)
@@ -141,7 +164,7 @@ class Probe:
         )
         targets = torch.cat((corners, 0.5 * (corners.min(0).values + corners.max(0).values).unsqueeze(0)))
         self.q = grid.repeat_interleave(targets.shape[0], dim=0)
-        self.qdot = field_gain.to(plant.device, plant.dtype) * (targets.repeat(grid.shape[0], 1) - self.q)
+        self.qdot = speed_field(self.q, targets.repeat(grid.shape[0], 1))
         self.plant = plant
         self.oracle = AnalyticInverse(plant)
         with torch.no_grad():
@@ -158,11 +181,7 @@ class Probe:
 
 def _evaluate(cfg: DictConfig, network: LearnedInverse, record: bool) -> tuple[RolloutResult, object]:
     setup = build(cfg, network=network)
-    with torch.no_grad():
-        result = rollout(
-            setup.plant, setup.controller, setup.protocol, record=record, plant_schedule=setup.plant_schedule()
-        )
-    return result, setup
+    return simulate(cfg, setup, record=record), setup
 
 
 def _explicit_groups() -> set[str] | None:
@@ -219,7 +238,7 @@ class OnlineLearner:
             u_low=nominal.u_low,
             u_high=nominal.u_high,
         )
-        self.probe = Probe(nominal, s, self.controller.speed_field.field_gain)
+        self.probe = Probe(nominal, s, self.controller.speed_field)
         self.gen = torch.Generator(device="cpu").manual_seed(int(cfg.seed))
         self.like = torch.empty(0, dtype=nominal.dtype, device=nominal.device)
         self.episode, self.control_steps, self.wall_s = 0, 0, 0.0
@@ -258,6 +277,8 @@ class OnlineLearner:
         controller.reset(q)
         active = torch.ones(s.batch, dtype=torch.bool, device=plant.device)
         sq_err = torch.zeros(s.batch, plant.n, dtype=plant.dtype, device=plant.device)
+        samples = torch.zeros(s.batch, dtype=plant.dtype, device=plant.device)  # per element, until it diverged
+        scale = plant.error_scale(q_star)
         losses, rejected = [], 0
         for k in range(self.steps):
             with torch.no_grad():
@@ -277,12 +298,14 @@ class OnlineLearner:
             with torch.no_grad():
                 q = torch.where(ok.unsqueeze(-1), q_next, q)
                 active = ok
-                err = 100.0 * (q - q_star) / plant.error_scale(q_star)
+                err = 100.0 * (q - q_star) / scale
                 sq_err += torch.where(active.unsqueeze(-1), err.square(), torch.zeros_like(err))
+                samples += active.to(samples.dtype)
         self.wall_s += time.perf_counter() - start
         self.episode += 1
 
-        rms = (sq_err.sum(0) / (active.sum().clamp(min=1) * self.steps)).sqrt()
+        # the RMS over the episodes that did not diverge (NaN if all did: not logged)
+        rms = (sq_err[active].sum(0) / samples[active].sum()).sqrt()
         row = {f"track/rms_error_pct/{name}": float(rms[j]) for j, name in enumerate(plant.state_names)}
         row["track/diverged"] = float(s.batch - int(active.sum()))
         row["learn/loss"] = sum(losses) / len(losses) if losses else math.nan
@@ -409,9 +432,9 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
             "wall_s": round(wall_s, 3),
             "units": int(network.num_units()),
             "rejected_updates": int(network.rejected),
-            "network_error_rel": round(probe_final["network_error_rel"], 6),
-            "sp_lambda_min": round(probe_final["sp_lambda_min"], 6),
-            "coverage": round(probe_final["coverage"], 6),
+            "network_error_rel": _clean(probe_final["network_error_rel"]),
+            "sp_lambda_min": _clean(probe_final["sp_lambda_min"]),
+            "coverage": _clean(probe_final["coverage"]),
         },
     }
     ideal = torch.stack([setup.plant.inverse(x, torch.zeros_like(x)) for x in result.q_star])

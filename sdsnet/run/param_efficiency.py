@@ -66,6 +66,9 @@ def prepare(cfg: DictConfig) -> list[tuple[str, object, object]]:
     """Validate the sweep and build one learner per (network, size), before any learning."""
     sweep = OmegaConf.to_container(cfg.experiment.sweep, resolve=True)
     precisions(cfg)
+    missing = sorted({"learned_feedback", "learned_no_feedback"} - set(cfg.experiment.cases))
+    if missing:
+        raise ValueError(f"experiment.cases: the sweep compares cases {missing}; they are missing")
     if not isinstance(sweep, dict) or not sweep:
         raise ValueError("experiment.sweep: needs {network: {key: ..., values: [...]}} entries")
     learners = []

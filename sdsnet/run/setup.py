@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -14,7 +15,7 @@ from sdsnet.models.analytic import AnalyticInverse
 from sdsnet.models.base import InverseModel, LearnedInverse, MixedInverse
 from sdsnet.perturbations.mismatch import ParameterMismatch, Perturbation
 from sdsnet.plants.base import ControlAffinePlant, _as_dtype
-from sdsnet.sim.rollout import Protocol
+from sdsnet.sim.rollout import Protocol, RolloutResult, rollout
 
 CASE_KEYS = {"model", "feedback", "perturbed", "gain", "plant_params", "plant_scale"}
 CASE_MODELS = ("exact", "network")
@@ -97,8 +98,13 @@ def parse_cases(cfg_cases: DictConfig | dict) -> list[Case]:
         case = Case(name=str(name), **spec)
         if case.model not in CASE_MODELS:
             raise ValueError(f"experiment.cases.{name}.model={case.model!r}; allowed: {list(CASE_MODELS)}")
-        if case.gain is not None and not case.gain >= 0:
-            raise ValueError(f"experiment.cases.{name}.gain={case.gain} must be >= 0")
+        if case.gain is not None and (
+            isinstance(case.gain, bool) or not isinstance(case.gain, (int, float)) or not 0 <= case.gain < math.inf
+        ):
+            raise ValueError(f"experiment.cases.{name}.gain={case.gain!r} must be a finite number >= 0")
+        for key in ("feedback", "perturbed"):
+            if not isinstance(getattr(case, key), bool):
+                raise ValueError(f"experiment.cases.{name}.{key}={getattr(case, key)!r} must be true or false")
         for key in ("plant_params", "plant_scale"):
             if getattr(case, key) is not None and not isinstance(getattr(case, key), dict):
                 raise ValueError(f"experiment.cases.{name}.{key} must be a mapping parameter -> value")
@@ -216,3 +222,19 @@ def build(
     if float(cfg.sim.measurement_noise) < 0:
         raise ValueError(f"sim.measurement_noise={cfg.sim.measurement_noise} must be >= 0")
     return Setup(nominal, plant, network, model, controller, protocol, perturbation, cases, device, dtype)
+
+
+def simulate(cfg: DictConfig, setup: Setup, record: bool = True) -> RolloutResult:
+    """The configured rollout of ``setup``: sensor noise ``sim.measurement_noise`` from a generator
+    seeded with ``cfg.seed``, the perturbation's events, no autograd."""
+    generator = torch.Generator(device="cpu").manual_seed(int(cfg.seed))
+    with torch.no_grad():
+        return rollout(
+            setup.plant,
+            setup.controller,
+            setup.protocol,
+            record=record,
+            measurement_noise=float(cfg.sim.measurement_noise),
+            generator=generator,
+            plant_schedule=setup.plant_schedule(),
+        )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 from torch import Tensor
@@ -38,10 +39,10 @@ def get_integrator(name: str) -> Callable[[VectorField, Tensor, Tensor, float], 
 
 def substeps(dt: float, control_dt: float) -> int:
     """Number of integration steps per control interval; validates ``dt`` and ``control_dt``."""
-    if not dt > 0:
-        raise ValueError(f"sim.dt={dt} must be > 0")
-    if not control_dt > 0:
-        raise ValueError(f"sim.control_dt={control_dt} must be > 0")
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"sim.dt={dt} must be a finite number > 0")
+    if not (math.isfinite(control_dt) and control_dt > 0):
+        raise ValueError(f"sim.control_dt={control_dt} must be a finite number > 0")
     ratio = control_dt / dt
     k = round(ratio)
     if k < 1 or abs(ratio - k) > 1e-9 * max(1.0, ratio):

@@ -35,14 +35,14 @@ class Protocol:
         """Raise ``ValueError`` naming the key for any value outside its allowed range."""
         self.substeps = substeps(self.dt, self.control_dt)
         get_integrator(self.integrator)
-        if not self.phase_s > 0:
-            raise ValueError(f"experiment.phase_s={self.phase_s} must be > 0")
+        if not (math.isfinite(self.phase_s) and self.phase_s > 0):
+            raise ValueError(f"experiment.phase_s={self.phase_s} must be a finite number > 0")
         ratio = self.phase_s / self.control_dt
         if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
             raise ValueError(
                 f"experiment.phase_s={self.phase_s} must be an integer multiple of sim.control_dt={self.control_dt}"
             )
-        if not self.settle_threshold_pct > 0:
+        if not (math.isfinite(self.settle_threshold_pct) and self.settle_threshold_pct > 0):
             raise ValueError(f"experiment.settle_threshold_pct={self.settle_threshold_pct} must be > 0")
         if self.q0.dim() != 2:
             raise ValueError(f"experiment.q0: expected (B, n), got shape {tuple(self.q0.shape)}")
@@ -114,8 +114,8 @@ def rollout(
     per batch element), or ``None`` for no change; the controller is not told.
     """
     protocol.validate(plant)
-    if measurement_noise < 0:
-        raise ValueError(f"sim.measurement_noise={measurement_noise} must be >= 0")
+    if not (math.isfinite(measurement_noise) and measurement_noise >= 0):
+        raise ValueError(f"sim.measurement_noise={measurement_noise} must be a finite number >= 0")
     n_sub = protocol.substeps
     dt, dtc = protocol.dt, protocol.control_dt
     q = protocol.q0.to(plant.device, plant.dtype).clone()
@@ -204,7 +204,7 @@ def rollout(
         wall_s=wall,
     )
     if record:
-        result.t = torch.tensor(rec_t, dtype=q.dtype)
+        result.t = torch.tensor(rec_t, dtype=q.dtype, device=q.device)
         result.q = torch.stack(rec_q)
         result.q_star = torch.stack(rec_qs)
         result.error_pct = torch.stack(rec_e)
