@@ -265,3 +265,35 @@ def test_with_params_rederives_inertias_from_new_masses_and_lengths():
     assert stacked.params["I2"].tolist() == pytest.approx([1.0 / 12.0, 2.0 / 12.0], abs=1e-15)
     explicit = TwoLinkArm(params={"I2": 0.5}).with_params(m2=3.0)
     assert float(explicit.params["I2"]) == 0.5  # a given inertia is kept
+
+
+def test_payload_perturbation_in_the_generic_tracking_run():
+    """perturbation=payload works in any tracking run: the exact-model case follows the payload
+    too, and the deviations from it match SPEC §2.3 (Λ = 50: 0.232 rad, static 0.959 rad; 20 %)."""
+    from sdsnet.run.setup import build, simulate
+
+    cfg = compose_cfg(
+        [
+            "experiment=robustness",
+            "plant=arm",
+            "perturbation=payload",
+            "network=analytic",
+            "experiment.q0=[-1.5707963267948966,0,0,0]",
+            "experiment.setpoints=[[0,0,0,0],[0.6,0,0,0]]",
+            "experiment.phase_s=3.0",
+            "sim.dt=0.001",
+            "sim.control_dt=0.01",
+            "sim.integrator=rk4",
+            "controller.gain=50",
+            "controller.speed_field._target_=sdsnet.control.SecondOrderField",
+            "+controller.speed_field.velocity_gain=10",
+            "controller.speed_field.field_gain=4",
+            "~experiment.cases",
+            "+experiment.cases={exact:{model:exact},sds:{model:network},static:{model:network,feedback:false}}",
+        ]
+    )
+    result = simulate(cfg, build(cfg))
+    dev = (result.q[:, 1:, :2] - result.q[:, :1, :2]).abs().amax(dim=(0, 2))
+    assert not bool(result.diverged.any())
+    assert float(dev[0]) == pytest.approx(0.232, rel=0.2)
+    assert float(dev[1]) == pytest.approx(0.959, rel=0.2)

@@ -14,6 +14,7 @@ from sdsnet.control.controllers import Controller
 from sdsnet.models.analytic import AnalyticInverse
 from sdsnet.models.base import InverseModel, LearnedInverse, MixedInverse
 from sdsnet.perturbations.mismatch import ParameterMismatch, Perturbation
+from sdsnet.perturbations.payload import InformedInverse
 from sdsnet.plants.base import ControlAffinePlant, _as_dtype
 from sdsnet.sim.rollout import Protocol, RolloutResult, rollout
 
@@ -48,10 +49,11 @@ class Setup:
     cases: list[Case]
     device: torch.device
     dtype: torch.dtype
+    schedule: object | None = None  # the perturbation's events during the episode (a rollout hook)
 
     def plant_schedule(self):  # noqa: ANN201 - Callable[[float], dict | None] | None
-        """The perturbation's events during an episode (a fresh ``rollout`` hook), or ``None``."""
-        return self.perturbation.schedule(self.plant, [c.perturbed for c in self.cases])
+        """The perturbation's events during an episode, shared with the exact model, or ``None``."""
+        return self.schedule
 
 
 def instantiate_checked(node: DictConfig, key: str, **kwargs: object) -> object:
@@ -180,8 +182,15 @@ def build(
     used = sorted({c.model for c in cases})
     for c in cases:
         choice.append(used.index(c.model))
+    schedule = perturbation.schedule(plant, [c.perturbed for c in cases])  # events during the episode
     for kind in used:
-        models.append(AnalyticInverse(plant) if kind == "exact" else network)
+        if kind == "exact":  # the exact model also knows the events (e.g. a grasped payload)
+            exact = AnalyticInverse(plant)
+            if schedule is not None and hasattr(schedule, "payload"):
+                exact = InformedInverse(plant, schedule, torch.ones(len(cases), dtype=torch.bool, device=device))
+            models.append(exact)
+        else:
+            models.append(network)
     model = MixedInverse(models, torch.tensor(choice, device=device))
 
     ctl_cfg = controller_cfg or cfg.controller
@@ -221,7 +230,7 @@ def build(
     perturbation.check_episode(plant, protocol.phase_s * protocol.setpoints.shape[0], batch)
     if float(cfg.sim.measurement_noise) < 0:
         raise ValueError(f"sim.measurement_noise={cfg.sim.measurement_noise} must be >= 0")
-    return Setup(nominal, plant, network, model, controller, protocol, perturbation, cases, device, dtype)
+    return Setup(nominal, plant, network, model, controller, protocol, perturbation, cases, device, dtype, schedule)
 
 
 def simulate(cfg: DictConfig, setup: Setup, record: bool = True) -> RolloutResult:
