@@ -204,6 +204,7 @@ def fel_rows(cfg: DictConfig, name: str, bench: DictConfig, spec: dict) -> tuple
         int(spec.get("pretrain_samples", 4000)), nominal.n, generator=gen, dtype=setup.dtype
     )
     qdot = float(spec.get("pretrain_qdot", 0.05)) * (2 * torch.rand(q.shape, generator=gen, dtype=setup.dtype) - 1)
+    q, qdot = q.to(setup.device), qdot.to(setup.device)  # drawn on the CPU (the generator), used on the device
     with torch.no_grad():
         target = AnalyticInverse(pert.model_plant(nominal))(q, qdot)
     nets = []
@@ -211,7 +212,7 @@ def fel_rows(cfg: DictConfig, name: str, bench: DictConfig, spec: dict) -> tuple
         net = instantiate_checked(
             OmegaConf.create(spec["network"]), "experiment.fel.network", n=nominal.n, m=nominal.m,
             region_low=low, region_high=high,
-        )  # fmt: skip
+        ).to(device=setup.device, dtype=setup.dtype)  # fmt: skip
         with torch.no_grad():
             net.update(q, qdot, target)
         nets.append(net)
