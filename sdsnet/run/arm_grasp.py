@@ -27,7 +27,7 @@ from sdsnet.models.base import InverseModel, MixedInverse  # noqa: E402
 from sdsnet.perturbations.mismatch import Perturbation  # noqa: E402
 from sdsnet.perturbations.payload import InformedInverse, PayloadEvents, PayloadPerturbation, PayloadSchedule  # noqa: E402
 from sdsnet.plants.base import ControlAffinePlant, _as_dtype  # noqa: E402
-from sdsnet.run.checkpoint import save_checkpoint  # noqa: E402
+from sdsnet.run.checkpoint import run_checkpoint  # noqa: E402
 from sdsnet.run.logger import RunLogger  # noqa: E402
 from sdsnet.run.metrics import write_json  # noqa: E402
 from sdsnet.run.setup import (  # noqa: E402
@@ -377,14 +377,5 @@ def write_outputs(
     logger.close()
     if bool(cfg.output.checkpoint):
         model = gs.network  # the model the controller used (it never knew the payload)
-        save_checkpoint(
-            out_dir / "checkpoint.pt",
-            {
-                "config": OmegaConf.to_container(cfg, resolve=True),
-                "model_class": f"{type(model).__module__}.{type(model).__qualname__}",
-                "model_state": {key: v.detach().cpu().clone() for key, v in model.state_dict().items()},
-                "controller_state": {},
-                "plant_class": cfg.plant._target_,
-            },
-        )
+        run_checkpoint(out_dir / "checkpoint.pt", cfg, model)
     write_json(out_dir / "metrics.json", metrics)

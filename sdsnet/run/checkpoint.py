@@ -37,6 +37,30 @@ def save_checkpoint(path: Path | str, payload: dict) -> Path:
     return path
 
 
+def run_checkpoint(
+    path: Path | str,
+    cfg: object,
+    network: torch.nn.Module,
+    controller_state: dict[str, torch.Tensor] | None = None,
+    **extra: object,
+) -> Path:
+    """Write a run's checkpoint: the resolved config, the network's class and tensors (on the CPU),
+    the controller's state, the plant class and any ``extra`` entries (tensors and primitives)."""
+    from omegaconf import OmegaConf
+
+    return save_checkpoint(
+        path,
+        {
+            "config": OmegaConf.to_container(cfg, resolve=True),
+            "model_class": f"{type(network).__module__}.{type(network).__qualname__}",
+            "model_state": {k: v.detach().cpu().clone() for k, v in network.state_dict().items()},
+            "controller_state": {k: v.detach().cpu().clone() for k, v in (controller_state or {}).items()},
+            "plant_class": cfg.plant._target_,
+            **extra,
+        },
+    )
+
+
 REQUIRED = ("config", "model_state", "controller_state", "version")
 
 

@@ -12,7 +12,7 @@ from hydra.utils import get_method
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 import sdsnet
-from sdsnet.run.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from sdsnet.run.checkpoint import CheckpointError, load_checkpoint, run_checkpoint
 from sdsnet.run.figures import tracking_figure
 from sdsnet.run.logger import RunLogger
 from sdsnet.run.metrics import case_metrics, format_table, write_json
@@ -88,16 +88,7 @@ def _write_outputs(cfg: DictConfig, setup: Setup, result: RolloutResult, out_dir
     logger.close()
 
     if bool(cfg.output.checkpoint):
-        save_checkpoint(
-            out_dir / "checkpoint.pt",
-            {
-                "config": OmegaConf.to_container(cfg, resolve=True),
-                "model_class": f"{type(setup.network).__module__}.{type(setup.network).__qualname__}",
-                "model_state": {k: v.detach().cpu().clone() for k, v in setup.network.state_dict().items()},
-                "controller_state": {k: v.detach().cpu().clone() for k, v in setup.controller.state_dict().items()},
-                "plant_class": cfg.plant._target_,
-            },
-        )
+        run_checkpoint(out_dir / "checkpoint.pt", cfg, setup.network, setup.controller.state_dict())
     write_json(out_dir / "metrics.json", metrics)
     return metrics
 

@@ -22,7 +22,7 @@ from sdsnet.models.analytic import AnalyticInverse
 from sdsnet.models.base import LearnedInverse
 from sdsnet.perturbations.mismatch import Perturbation
 from sdsnet.plants.base import ControlAffinePlant, _as_dtype
-from sdsnet.run.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from sdsnet.run.checkpoint import CheckpointError, load_checkpoint, run_checkpoint
 from sdsnet.run.figures import tracking_figure
 from sdsnet.run.logger import RunLogger
 from sdsnet.run.metrics import _clean, case_metrics, format_table, write_json
@@ -378,17 +378,12 @@ def run(cfg: DictConfig, out_dir: Path) -> dict:
     (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
 
     def checkpoint() -> None:
-        save_checkpoint(
+        run_checkpoint(
             out_dir / "checkpoint.pt",
-            {
-                "config": OmegaConf.to_container(cfg, resolve=True),
-                "model_class": f"{type(network).__module__}.{type(network).__qualname__}",
-                "model_state": {k: v.detach().cpu().clone() for k, v in network.state_dict().items()},
-                "controller_state": {},
-                "plant_class": cfg.plant._target_,
-                "network_region": [list(s.region_low), list(s.region_high)],
-                "train_state": learner.state(),
-            },
+            cfg,
+            network,
+            network_region=[list(s.region_low), list(s.region_high)],
+            train_state=learner.state(),
         )
 
     bar = tqdm(

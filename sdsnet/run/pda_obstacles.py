@@ -30,7 +30,7 @@ from torch import Tensor
 from sdsnet.models.pda import PLAN_MODES, PDAMap, segments_meet_boxes
 from sdsnet.plants.base import _as_dtype
 from sdsnet.plants.rotation2d import Rotation2D, as_rects
-from sdsnet.run.checkpoint import save_checkpoint
+from sdsnet.run.checkpoint import run_checkpoint
 from sdsnet.run.logger import RunLogger
 from sdsnet.run.metrics import write_json
 from sdsnet.run.setup import instantiate_checked, resolve_device
@@ -458,16 +458,7 @@ def _write_outputs(
         if bool(cfg.output.figure):
             fig.savefig(out_dir / "pda_obstacles.png", dpi=110)
     if bool(cfg.output.checkpoint):
-        save_checkpoint(
-            out_dir / "checkpoint.pt",
-            {
-                "config": OmegaConf.to_container(cfg, resolve=True),
-                "model_class": f"{type(network).__module__}.{type(network).__qualname__}",
-                "model_state": {k: v.detach().cpu().clone() for k, v in network.state_dict().items()},
-                "controller_state": {},
-                "plant_class": cfg.plant._target_,
-            },
-        )
+        run_checkpoint(out_dir / "checkpoint.pt", cfg, network)
     metrics["wall_s"] = round(time.perf_counter() - wall_start, 3)
     logger.record("perf/wall_s", metrics["wall_s"])
     logger.dump(0)
