@@ -105,7 +105,8 @@ def rollout(
 
     The true ``plant`` is integrated with ``protocol.integrator`` at ``protocol.dt``; the controller
     sees the state (plus optional Gaussian sensor noise of std ``measurement_noise``, drawn from
-    ``generator``) at the control instants. An element whose state leaves the plant's domain, turns
+    ``generator``) at the control instants; a controller with ``velocity="exact"`` gets the true plant's
+    instantaneous velocity (noise-free). An element whose state leaves the plant's domain, turns
     non-finite, or is given a non-finite control is marked diverged at that instant and frozen at its
     last valid state; the others go on. Memory is O(B) with ``record=False``.
 
