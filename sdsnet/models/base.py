@@ -59,6 +59,12 @@ class MixedInverse(InverseModel):
 INPUT_KINDS = ("affine", "generic")
 
 
+def check_hyper(ok: bool, key: str, value: object, allowed: str) -> None:
+    """Raise ``ValueError`` naming ``network.<key>``, the value and the allowed range unless ``ok``."""
+    if not ok:
+        raise ValueError(f"network.{key}={value!r} is out of range; allowed: {allowed}")
+
+
 class LearnedInverse(InverseModel):
     """An inverse-dynamics model learnt online from action–response pairs ``(q, q̇, u)`` (SPEC §2.6).
 
@@ -150,7 +156,6 @@ class LearnedInverse(InverseModel):
             self.rejected += 1
             return {"rejected": 1.0}
         self.updates += 1
-        self.generator_state = self.generator.get_state().to(self.generator_state.device)
         return {**stats, "rejected": 0.0}
 
     def _save_to_state_dict(self, destination, prefix, keep_vars):  # noqa: ANN001

@@ -6,14 +6,10 @@ import torch
 from torch import Tensor
 
 from sdsnet.models.base import LearnedInverse
+from sdsnet.models.base import check_hyper as _check
 
 OFFSET_KINDS = ("asymmetric", "uniform")
 MAX_CELLS = 1 << 24  # unhashed table: C·(resolution+1)^dim cells at most
-
-
-def _check(ok: bool, key: str, value: object, allowed: str) -> None:
-    if not ok:
-        raise ValueError(f"network.{key}={value!r} is out of range; allowed: {allowed}")
 
 
 class CMACInverse(LearnedInverse):
@@ -88,7 +84,6 @@ class CMACInverse(LearnedInverse):
         self.register_buffer("keys", keys if hashing else keys[:0])
         self.register_buffer("weight", torch.zeros(self.cells, self.m, self.z_dim, dtype=torch.float64))
         self.register_buffer("visits", torch.zeros(self.coverage_cells, dtype=torch.float64))
-        self.generator_state = self.generator.get_state()  # the base records it only after an update
 
     def num_units(self) -> int:
         return int(self.cells)

@@ -8,14 +8,10 @@ import torch
 from torch import Tensor
 
 from sdsnet.models.base import LearnedInverse
+from sdsnet.models.base import check_hyper as _check
 
 TOPOLOGIES = ("lattice", "graph")
 CHUNK_ELEMENTS = 1 << 20  # learn() handles (samples × nodes) in chunks of about this many pairs
-
-
-def _check(ok: bool, key: str, value: object, allowed: str) -> None:
-    if not ok:
-        raise ValueError(f"network.{key}={value!r} is out of range; allowed: {allowed}")
 
 
 class LLMInverse(LearnedInverse):
@@ -104,7 +100,6 @@ class LLMInverse(LearnedInverse):
         self.register_buffer("theta", torch.zeros(count, self.m, self.p_dim, dtype=f64))
         self.register_buffer("hits", torch.zeros(count, dtype=f64))  # samples won by each node
         self.register_buffer("steps", torch.zeros((), dtype=torch.long))  # learn calls so far (annealing)
-        self.generator_state = self.generator.get_state()  # the base records it only after an update
 
     def num_units(self) -> int:
         return int(self.prototypes.shape[0])

@@ -10,15 +10,11 @@ import torch
 from torch import Tensor, nn
 
 from sdsnet.models.base import LearnedInverse
+from sdsnet.models.base import check_hyper as _check
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
 OPTIM_PREFIX = "optim_"  # buffers holding the optimizer's per-parameter state: optim_<param index>_<key>
 OptimizerFactory = Callable[[Iterable[nn.Parameter]], torch.optim.Optimizer]
-
-
-def _check(ok: bool, key: str, value: object, allowed: str) -> None:
-    if not ok:
-        raise ValueError(f"network.{key}={value!r} is out of range; allowed: {allowed}")
 
 
 class MLPInverse(LearnedInverse):
@@ -86,7 +82,6 @@ class MLPInverse(LearnedInverse):
             raise ValueError(f"network.optimizer={optimizer!r} did not build a torch.optim.Optimizer")
         self._params = list(self.net.parameters())
         self.register_buffer("visits", torch.zeros(bins**self.n, dtype=torch.float64))
-        self.generator_state = self.generator.get_state()  # the base records it only after an update
 
     def num_units(self) -> int:
         return sum(self.hidden)

@@ -183,7 +183,6 @@ class PDAMap(LearnedInverse):
         start = self.units if gdl == "neural_gas" else 2
         dtype = torch.float64
         self.register_buffer("prototypes", torch.rand(start, n, generator=self.generator, dtype=dtype))
-        self.generator_state = self.generator.get_state()
         self.register_buffer("adjacency", torch.zeros(start, start, dtype=torch.bool))
         self.register_buffer("edge_age", torch.zeros(start, start, dtype=torch.long))
         self.register_buffer("error", torch.zeros(start, dtype=dtype))

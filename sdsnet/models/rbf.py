@@ -8,17 +8,13 @@ import torch
 from torch import Tensor
 
 from sdsnet.models.base import LearnedInverse
+from sdsnet.models.base import check_hyper as _check
 
 CENTRE_KINDS = ("grid", "data")
 UPDATE_KINDS = ("rls", "lms")
 LOCAL_KINDS = ("linear", "constant")
 MAX_RLS_FEATURES = 8192  # the normal-equation matrix is F × F
 CHUNK_ROWS = 4096  # learn() builds the (rows, F) feature matrix in chunks of this many samples
-
-
-def _check(ok: bool, key: str, value: object, allowed: str) -> None:
-    if not ok:
-        raise ValueError(f"network.{key}={value!r} is out of range; allowed: {allowed}")
 
 
 class RBFInverse(LearnedInverse):
@@ -106,7 +102,6 @@ class RBFInverse(LearnedInverse):
         if update == "rls":
             self.register_buffer("gram", torch.zeros(self.features, self.features, dtype=f64))  # Σ λ ΦᵀΦ
             self.register_buffer("moment", torch.zeros(self.features, self.m, dtype=f64))  # Σ λ ΦᵀU
-        self.generator_state = self.generator.get_state()  # the base records it only after an update
 
     # ----------------------------------------------------------------------------- features
     def num_units(self) -> int:
@@ -166,7 +161,6 @@ class RBFInverse(LearnedInverse):
         self.centres.copy_(centres)
         self.sigma.copy_(self._data_sigma(centres))
         self.initialised.fill_(True)
-        self.generator_state = self.generator.get_state().to(self.generator_state.device)
 
     def _solve(self) -> None:
         """``W = (gram + ridge I)⁻¹ moment``; raises the ridge tenfold (up to 8 times) if Cholesky fails."""
