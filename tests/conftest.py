@@ -12,7 +12,7 @@ import torch
 from omegaconf import DictConfig
 
 REPO = Path(__file__).resolve().parents[1]
-CONF_DIR = REPO / "conf"
+CONF_DIR = REPO / "sdsnet" / "conf"
 GROUPS = ("plant", "network", "controller", "perturbation", "experiment")
 
 

@@ -23,8 +23,6 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
-from hydra.core.global_hydra import GlobalHydra  # noqa: E402
 from omegaconf import DictConfig, OmegaConf, open_dict  # noqa: E402
 
 from sdsnet.control.baselines import FeedbackErrorLearning  # noqa: E402
@@ -32,6 +30,7 @@ from sdsnet.control.controllers import Controller  # noqa: E402
 from sdsnet.models.analytic import AnalyticInverse  # noqa: E402
 from sdsnet.models.base import InverseModel  # noqa: E402
 from sdsnet.run.arm_grasp import build_grasp, grasp_metrics, simulate_grasp  # noqa: E402
+from sdsnet.run.config import compose_config  # noqa: E402
 from sdsnet.run.logger import RunLogger  # noqa: E402
 from sdsnet.run.metrics import write_json  # noqa: E402
 from sdsnet.run.setup import Case, Setup, build, instantiate_checked  # noqa: E402
@@ -39,7 +38,6 @@ from sdsnet.sim.rollout import RolloutResult, rollout  # noqa: E402
 
 log = logging.getLogger("sdsnet")
 
-CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
 CONTROLLERS = {
     "static": "sdsnet.control.StaticController",
     "sds": "sdsnet.control.SDSController",
@@ -65,10 +63,7 @@ def compose_benchmark(cfg: DictConfig, name: str, overrides: list[str]) -> DictC
     """The shipped ``experiment=<name>`` config (with the run's device, dtype and seed and ``overrides``)."""
     ov = [f"experiment={name}", f"device={cfg.device}", f"dtype={cfg.dtype}", f"seed={cfg.seed}", *overrides]
     ov += ["output.tensorboard=false", "output.figure=false", "output.checkpoint=false"]
-    if GlobalHydra.instance().is_initialized():
-        return compose(config_name="train", overrides=ov)
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return compose(config_name="train", overrides=ov)
+    return compose_config(ov)
 
 
 def make(bench: DictConfig, kind: str, model: InverseModel, gains: list[float], plant) -> Controller:  # noqa: ANN001

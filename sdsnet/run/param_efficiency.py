@@ -18,22 +18,19 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from omegaconf import DictConfig, OmegaConf, open_dict  # noqa: E402
 
+from sdsnet.run.config import group_config  # noqa: E402
 from sdsnet.run.logger import RunLogger  # noqa: E402
 from sdsnet.run.metrics import case_metrics, write_json  # noqa: E402
 from sdsnet.run.online import make_learner  # noqa: E402
 
 log = logging.getLogger("sdsnet")
 
-CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
-
-
 def network_config(name: str, key: str, value: object, overrides: dict | None = None) -> DictConfig:
     """``conf/network/<name>.yaml`` with ``key=value`` and ``overrides`` applied."""
-    path = CONF_DIR / "network" / f"{name}.yaml"
-    if not path.exists():
-        options = sorted(p.stem for p in (CONF_DIR / "network").glob("*.yaml"))
-        raise ValueError(f"experiment.sweep.{name}: no network config {path}; allowed: {options}")
-    cfg = OmegaConf.load(path)
+    try:
+        cfg = group_config("network", name)
+    except ValueError as exc:
+        raise ValueError(f"experiment.sweep.{name}: {exc}") from exc
     if key not in cfg:
         raise ValueError(f"experiment.sweep.{name}.key={key!r} is not a key of network={name}; keys: {sorted(cfg)}")
     cfg[key] = value

@@ -11,6 +11,7 @@ seed: 0
 resume: null      # PATH of a checkpoint.pt: continue an online-learning run
 device: cpu        # cpu | cuda | cuda:N
 dtype: float64     # float64 | float32
+threads: null
 
 sim:
   dt: 0.01                 # integration step (s)
