@@ -5,13 +5,20 @@ defaults:
   - network: analytic
   - controller: sds
   - perturbation: none
+  - task: ${plant}  # what experiments need to know about the plant: steps, speed field, Λ, boxes, protocol
   - experiment: learn_bioreactor   # the main job: the PDA map learns online, then Fig. 3 on a γ × 1.13 plant
+  - optional debug: null           # debug=smoke: tiny budgets (experiment.smoke) for tests
+  - hparams_search: null         # hparams_search=fig3_gain|learn_pda: an Optuna search (a multirun)
 
-seed: 0
+seed: 0          # every random stream of the run derives from it (an integer >= 0)
+smoke: false     # true (debug=smoke): apply experiment.smoke, the experiment's tiny budget
 resume: null      # PATH of a checkpoint.pt: continue an online-learning run
 device: cpu        # cpu | cuda | cuda:N
 dtype: float64     # float64 | float32
-threads: null
+threads: null      # torch.set_num_threads(N) in each job before it works; null: torch's default. Set it when
+                   # parallel jobs share a machine (hydra/launcher=submitit_local: threads=1)
+optimized_metric: null   # dotted path into metrics.json that the job returns for a sweeper to minimise,
+                         # e.g. summary.worst_phase_end_abs_error_pct (set by hparams_search=...)
 
 sim:
   dt: 0.01                 # integration step (s)
@@ -29,6 +36,10 @@ hydra:
     dir: outputs/${experiment.name}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
     dir: multirun/${experiment.name}/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${hydra.job.num}
+    subdir: ${hydra.job.override_dirname}   # one folder per job named by its overrides: seed=1,controller.gain=0.5
   job:
+    name: ${hydra.job.config_name}   # train.log / evaluate.log in the run folder, the job name a scheduler shows
     chdir: false
+    config:
+      override_dirname:
+        exclude_keys: [hparams_search]   # the same in every job of a search

@@ -1,7 +1,22 @@
-"""Train / evaluate as plain ``run(cfg)`` functions, logging, checkpoints and figures."""
+"""The experiment kernel: ``train`` / ``evaluate`` / ``analyze`` as plain functions of a resolved config,
+the ``RunContext`` every experiment writes through, the shared builders, checkpoints and figures."""
 
-from sdsnet.run.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from sdsnet.run.experiment import evaluate, prepare, train
-from sdsnet.run.setup import build
+from sdsnet.run.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
+from sdsnet.run.context import RunContext
+from sdsnet.run.experiment import Experiment, analyze, evaluate, make_experiment, metric_value, prepare, train
+from sdsnet.run.builders import build
 
-__all__ = ["train", "evaluate", "prepare", "build", "save_checkpoint", "load_checkpoint", "CheckpointError"]
+__all__ = [
+    "train",
+    "evaluate",
+    "analyze",
+    "prepare",
+    "make_experiment",
+    "metric_value",
+    "Experiment",
+    "RunContext",
+    "build",
+    "save_checkpoint",
+    "read_checkpoint",
+    "CheckpointError",
+]

@@ -1,161 +1,162 @@
-"""Train and evaluate as plain functions of a resolved config (the scripts only wrap them in Hydra)."""
+"""The experiment kernel: ``train`` / ``evaluate`` / ``analyze`` as plain functions of a resolved config.
+
+Every run goes the same way: the experiment named by ``experiment._target_`` is built from the
+config (everything constructed and validated, nothing run), a ``RunContext`` opens the run
+directory, the experiment runs and writes only through the context, and ``metrics.json`` closes
+the run. The scripts (``sdsnet.cli``) only wrap these functions in Hydra; tests call them directly.
+"""
 
 from __future__ import annotations
 
-import importlib
 import logging
+from abc import ABC, abstractmethod
 from pathlib import Path
+from typing import Any, ClassVar
 
-import matplotlib.pyplot as plt
-import torch
-from hydra.utils import get_method
+from hydra.utils import get_class
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-import sdsnet
-from sdsnet.run.checkpoint import CheckpointError, load_checkpoint, run_checkpoint
-from sdsnet.run.figures import tracking_figure
-from sdsnet.run.logger import RunLogger
-from sdsnet.run.metrics import case_metrics, format_table, write_json
-from sdsnet.run.setup import Setup, build, is_learned, simulate
-from sdsnet.sim.rollout import RolloutResult
+from sdsnet.models.base import InverseModel
+from sdsnet.run.checkpoint import CheckpointError, read_checkpoint, rebuild_network
+from sdsnet.run.context import RunContext
+from sdsnet.run.builders import runtime
 
 log = logging.getLogger("sdsnet")
 
 
-def _table(setup: Setup, runs: dict[str, dict]) -> list[dict]:
-    """One row per case: what it is (model, feedback, true-plant parameters) and its worst phase-end error."""
-    rows = []
-    for c in setup.cases:
-        m = runs[c.name]
-        worst = None
-        if not m["diverged"]:
-            worst = [max(abs(p[j]) for p in m["phase_end_error_pct"]) for j in range(len(setup.plant.state_names))]
-        overrides = {**(c.plant_params or {}), **{f"{k}_scale": v for k, v in (c.plant_scale or {}).items()}}
-        rows.append(
-            {
-                "case": c.name,
-                "model": c.model,
-                "feedback": c.feedback,
-                "perturbed": c.perturbed,
-                "plant": overrides,
-                "max_abs_phase_end_error_pct": worst,
-                "diverged": m["diverged"],
-            }
-        )
-    return rows
+class Experiment(ABC):
+    """One experiment: its protocol and its numbers; the kernel does the rest.
 
+    Contract for a subclass:
 
-def _write_outputs(cfg: DictConfig, setup: Setup, result: RolloutResult, out_dir: Path, extra: dict) -> dict:
-    """metrics.json, the figure, TensorBoard events, the resolved config and the checkpoint."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    names = [c.name for c in setup.cases]
-    plant = setup.plant
-    runs = case_metrics(result, names)
-    metrics = {
-        "experiment": str(cfg.experiment.name),
-        "runs": runs,
-        "table": _table(setup, runs),
-        "env_steps_per_s": round(result.env_steps_per_s, 1),
-        **extra,
-    }
-    (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-
-    logger = RunLogger(out_dir / "tensorboard", enabled=bool(cfg.output.tensorboard))
-    logger.text("config", "```yaml\n" + OmegaConf.to_yaml(cfg, resolve=True) + "\n```")
-    logger.trajectories(result, names, plant.state_names, plant.control_names)
-    for name, m in runs.items():
-        for p, errs in enumerate(m["phase_end_error_pct"]):
-            for s, e in zip(plant.state_names, errs):
-                if e is not None:
-                    logger.record(f"metrics/{name}/phase{p + 1}_end_error_pct/{s}", e)
-        logger.record(f"metrics/{name}/diverged", m["diverged"])
-    logger.record("perf/env_steps_per_s", result.env_steps_per_s)
-    logger.dump(0)
-    if bool(cfg.output.figure) or bool(cfg.output.tensorboard):
-        ideal = torch.stack([plant.inverse(qs, torch.zeros_like(qs)) for qs in result.q_star])
-        fig = tracking_figure(
-            result,
-            names,
-            plant.state_names,
-            plant.control_names,
-            ideal,
-            title=f"{cfg.experiment.name}: {setup.perturbation.describe()}",
-        )
-        logger.figure("figures/tracking", fig)
-        if bool(cfg.output.figure):
-            fig.savefig(out_dir / f"{cfg.experiment.name}.png", dpi=110)
-        plt.close(fig)
-    logger.close()
-
-    if bool(cfg.output.checkpoint):
-        run_checkpoint(out_dir / "checkpoint.pt", cfg, setup.network, setup.controller.state_dict())
-    write_json(out_dir / "metrics.json", metrics)
-    return metrics
-
-
-def train(cfg: DictConfig, out_dir: Path | str) -> dict:
-    """Run the configured experiment; returns its metrics dict.
-
-    ``experiment.runner`` names the function that runs it (``runner(cfg, out_dir) -> metrics``);
-    without one, the tracking experiment below runs (build → batched rollout → outputs).
+    - ``schema``: the dataclass of its ``experiment:`` config node (its ``_target_`` defaults to the
+      class), registered in Hydra's ``ConfigStore`` as ``schema/experiment/<schema_name>`` (module
+      listed in ``sdsnet.run.schema.MODULES``) and named first in the experiment's YAML defaults,
+      so an unknown key or a wrong type fails at compose time;
+    - ``__init__(cfg, network=None)`` builds and validates everything the run needs and runs
+      nothing (a bad value raises ``ValueError`` naming the key, the value and the allowed range);
+      ``network`` is a model to use instead of the configured one (evaluation of a checkpoint);
+    - ``run(ctx)`` runs and returns the metrics dict (``metrics.json``); every file, TensorBoard
+      event, figure and checkpoint goes through ``ctx``;
+    - ``evaluate(ctx)`` evaluates the given network (default: ``run``); ``resumable`` experiments
+      implement ``resume_config``.
     """
-    runner = cfg.experiment.get("runner")
-    if cfg.get("resume"):  # the checkpoint's experiment decides what continues
-        saved = load_checkpoint(cfg.resume)["config"]
-        runner = saved.get("experiment", {}).get("runner")
-        if not runner:
-            raise CheckpointError(f"resume={cfg.resume}: the checkpoint is not from an online-learning run")
-    if runner:
-        try:
-            fn = get_method(str(runner))
-        except Exception as exc:
-            raise ValueError(f"experiment.runner={runner!r} cannot be imported: {exc}") from exc
-        return fn(cfg, Path(out_dir))
-    return run_tracking(cfg, out_dir)
+
+    schema: ClassVar[type]
+    schema_name: ClassVar[str] = ""
+    resumable: ClassVar[bool] = False
+
+    def __init__(self, cfg: DictConfig, network: InverseModel | None = None) -> None:
+        self.cfg = cfg
+        self.network = network
+
+    @abstractmethod
+    def run(self, ctx: RunContext) -> dict:
+        """Run the experiment; return its metrics."""
+
+    def evaluate(self, ctx: RunContext) -> dict:
+        """Evaluate ``self.network`` (a checkpoint's) with this experiment's protocol."""
+        return self.run(ctx)
+
+    def objects(self) -> dict[str, Any]:
+        """What ``train`` returns beside the metrics (built objects, for tests and notebooks)."""
+        return {"experiment": self, "network": self.network}
+
+    @classmethod
+    def resume_config(cls, cfg: DictConfig, ckpt: dict) -> DictConfig:
+        """The config that continues the run saved in ``ckpt`` (resumable experiments only)."""
+        raise CheckpointError(f"resume={cfg.resume}: experiment {cls.__name__} cannot be resumed")
 
 
-def prepare(cfg: DictConfig) -> object:
-    """Build and validate everything ``cfg`` would run, without running it.
-
-    The tracking experiment returns its ``Setup``; an experiment with a ``runner`` returns what the
-    runner module's ``prepare(cfg)`` returns (every runner module defines one).
-    """
-    runner = cfg.experiment.get("runner")
-    if not runner:
-        return build(cfg)
-    module_name = str(runner).rsplit(".", 1)[0]
+def experiment_class(cfg: DictConfig) -> type[Experiment]:
+    """The class named by ``experiment._target_`` (a subclass of ``Experiment``)."""
+    target = cfg.experiment.get("_target_")
+    if not target:
+        raise ValueError(f"experiment {cfg.experiment.get('name')}: no experiment._target_ (an Experiment class)")
     try:
-        module = importlib.import_module(module_name)
-    except ImportError as exc:
-        raise ValueError(f"experiment.runner={runner!r} cannot be imported: {exc}") from exc
-    if not hasattr(module, "prepare"):
-        raise ValueError(f"experiment.runner={runner!r}: module {module_name} defines no prepare(cfg)")
-    return module.prepare(cfg)
+        cls = get_class(str(target))
+    except Exception as exc:  # noqa: BLE001 - hydra raises several types for a bad path
+        raise ValueError(f"experiment._target_={target!r} cannot be imported: {exc}") from exc
+    if not (isinstance(cls, type) and issubclass(cls, Experiment)):
+        raise ValueError(f"experiment._target_={target!r} is not an sdsnet.run.Experiment")
+    return cls
 
 
-def run_tracking(cfg: DictConfig, out_dir: Path | str) -> dict:
-    """The tracking experiment (Fig. 3 protocol): one batched rollout over the experiment's cases.
+def apply_smoke(cfg: DictConfig) -> DictConfig:
+    """With ``smoke=true`` (``debug=smoke``): ``experiment.smoke``'s dotted keys set in ``experiment``."""
+    if not bool(cfg.get("smoke", False)):
+        return cfg
+    cfg = cfg.copy()
+    for key, value in (OmegaConf.to_container(cfg.experiment.get("smoke") or {}, resolve=True) or {}).items():
+        try:
+            OmegaConf.update(cfg.experiment, str(key), value, merge=False)
+        except Exception as exc:  # noqa: BLE001 - a wrong smoke key is a config error
+            raise ValueError(f"experiment.smoke.{key}: not a key of experiment {cfg.experiment.name}: {exc}") from exc
+    return cfg
 
-    Everything is validated before the simulation starts; the checkpoint is written only after
-    the run succeeded.
-    """
-    out_dir = Path(out_dir)
-    setup = build(cfg)
-    log.info(
-        "sdsnet %s | %s | plant %s | %s",
-        sdsnet.__version__,
-        cfg.experiment.name,
-        setup.nominal,
-        setup.perturbation.describe(),
-    )
-    result = simulate(cfg, setup)
-    metrics = _write_outputs(cfg, setup, result, out_dir, {})
-    log.info("\n%s", format_table(metrics["runs"], setup.plant.state_names))
-    log.info("%.3g env-steps/s; outputs in %s", result.env_steps_per_s, out_dir)
+
+def make_experiment(cfg: DictConfig, network: InverseModel | None = None) -> Experiment:
+    """Build (and so validate) the configured experiment; nothing runs."""
+    cfg = apply_smoke(cfg)
+    return experiment_class(cfg)(cfg, network=network)
+
+
+prepare = make_experiment
+
+
+def _run(experiment: Experiment, cfg: DictConfig, out_dir: Path | str, evaluate: bool = False) -> dict:
+    with RunContext(cfg, out_dir) as ctx:
+        metrics = experiment.evaluate(ctx) if evaluate else experiment.run(ctx)
+        if evaluate:
+            metrics["checkpoint"] = str(cfg.checkpoint)
+        ctx.finish(metrics)
+    log.info("outputs in %s", out_dir)
     return metrics
 
 
-PROTOCOL_GROUPS = ("experiment", "perturbation", "plant", "sim")
+def train(cfg: DictConfig, out_dir: Path | str) -> tuple[dict, dict[str, Any]]:
+    """Run the configured experiment (or continue ``resume=PATH``); returns ``(metrics, objects)``."""
+    if cfg.get("resume"):
+        ckpt = read_checkpoint(cfg.resume)
+        saved = ckpt["config"].get("experiment", {})
+        probe = OmegaConf.create({"experiment": {"_target_": saved.get("_target_"), "name": saved.get("name")}})
+        cls = experiment_class(probe) if saved.get("_target_") else None
+        if cls is None or not cls.resumable:
+            raise CheckpointError(f"resume={cfg.resume}: the checkpoint is not from an online-learning run")
+        cfg = cls.resume_config(cfg, ckpt)
+    experiment = make_experiment(cfg)
+    metrics = _run(experiment, experiment.cfg, out_dir)
+    return metrics, experiment.objects()
+
+
+def analyze(cfg: DictConfig, out_dir: Path | str) -> tuple[dict, dict[str, Any]]:
+    """``scripts/analyze.py``: the analyses are experiments like any other."""
+    return train(cfg, out_dir)
+
+
+def metric_value(metrics: dict, name: str | None) -> float | None:
+    """The value at the dotted path ``name`` of ``metrics`` (``summary.worst_phase_end_abs_error_pct``),
+    for a sweeper to minimise; ``None`` when ``name`` is ``None``."""
+    if not name:
+        return None
+    node: Any = metrics
+    for part in str(name).split("."):
+        if isinstance(node, dict) and part in node:
+            node = node[part]
+        elif isinstance(node, list) and part.isdigit() and int(part) < len(node):
+            node = node[int(part)]
+        else:
+            keys = sorted(node) if isinstance(node, dict) else []
+            raise ValueError(f"optimized_metric={name!r}: no {part!r} in the metrics; available here: {keys}")
+    if node is None:
+        return float("inf")  # diverged or not settled: the worst possible value for a minimiser
+    if isinstance(node, bool) or not isinstance(node, (int, float)):
+        raise ValueError(f"optimized_metric={name!r} is not a number ({node!r})")
+    return float(node)
+
+
+# ------------------------------------------------------------------------------------- evaluation
+PROTOCOL_GROUPS = ("experiment", "perturbation", "plant", "sim", "task")
 
 
 def _with_checkpoint_protocol(cfg: DictConfig, saved: dict) -> DictConfig:
@@ -185,7 +186,7 @@ def _with_checkpoint_protocol(cfg: DictConfig, saved: dict) -> DictConfig:
     return merged
 
 
-def evaluate(cfg: DictConfig, out_dir: Path | str) -> dict:
+def evaluate(cfg: DictConfig, out_dir: Path | str) -> tuple[dict, dict[str, Any]]:
     """Rebuild the network and controller from ``cfg.checkpoint`` and run ``cfg.experiment`` with them.
 
     The network's tensors and the controller's config come from the checkpoint (episodes start
@@ -193,34 +194,26 @@ def evaluate(cfg: DictConfig, out_dir: Path | str) -> dict:
     the command line without ``experiment=``: then they are the checkpoint's own (the run is
     re-evaluated as it was trained), with the command line's ``key=value`` overrides of them applied.
     """
-    out_dir = Path(out_dir)
     if OmegaConf.is_missing(cfg, "checkpoint") or not cfg.checkpoint:
         raise CheckpointError("checkpoint=PATH is required (a checkpoint.pt written by scripts/train.py)")
-    ckpt = load_checkpoint(cfg.checkpoint)
+    ckpt = read_checkpoint(cfg.checkpoint)
     saved = ckpt["config"]
-    if not isinstance(saved, dict) or "network" not in saved or "controller" not in saved or "plant" not in saved:
-        raise CheckpointError(f"checkpoint {cfg.checkpoint} has no network/controller/plant config")
+    for key in ("network", "controller", "plant"):
+        if not isinstance(saved.get(key), dict):
+            raise CheckpointError(f"checkpoint {cfg.checkpoint} has no {key} config")
     cfg = _with_checkpoint_protocol(cfg, saved)
     if saved["plant"].get("_target_") != cfg.plant._target_:
         raise CheckpointError(
             f"checkpoint {cfg.checkpoint} was made for plant {saved['plant'].get('_target_')}, "
             f"but this evaluation uses {cfg.plant._target_}; pass the matching plant=..."
         )
-    net_cfg = OmegaConf.create(saved["network"])
-    ctl_cfg = OmegaConf.create(saved["controller"])
-    region = ckpt.get("network_region") if is_learned(net_cfg) else None
-    setup = build(cfg, network_cfg=net_cfg, controller_cfg=ctl_cfg, region=region)
-    try:
-        setup.network.load_state_dict({k: v.to(setup.device) for k, v in ckpt["model_state"].items()})
-    except (RuntimeError, KeyError) as exc:
-        first = str(exc).strip().splitlines()[0]
-        raise CheckpointError(f"checkpoint {cfg.checkpoint}: model tensors do not fit the network: {first}") from exc
-    log.info("evaluating %s on %s (%s)", cfg.checkpoint, cfg.experiment.name, setup.perturbation.describe())
-    result = simulate(cfg, setup)
     eval_cfg = cfg.copy()
     with open_dict(eval_cfg):  # the network and controller that actually ran: the checkpoint's
-        eval_cfg.network = net_cfg
-        eval_cfg.controller = ctl_cfg
-    metrics = _write_outputs(eval_cfg, setup, result, out_dir, {"checkpoint": str(cfg.checkpoint)})
-    log.info("\n%s", format_table(metrics["runs"], setup.plant.state_names))
-    return metrics
+        eval_cfg.network = OmegaConf.create(saved["network"])
+        eval_cfg.controller = OmegaConf.create(saved["controller"])
+    device, dtype = runtime(eval_cfg)
+    network = rebuild_network(ckpt, device=device, dtype=dtype)  # through sdsnet's registry, tensors loaded
+    experiment = make_experiment(eval_cfg, network=network)
+    log.info("evaluating %s on %s", cfg.checkpoint, eval_cfg.experiment.name)
+    metrics = _run(experiment, experiment.cfg, out_dir, evaluate=True)
+    return metrics, experiment.objects()

@@ -34,9 +34,15 @@ class RunLogger:
         self._pending.clear()
 
     def trajectories(
-        self, result: RolloutResult, names: list[str], state_names: tuple[str, ...], control_names: tuple[str, ...]
+        self,
+        result: RolloutResult,
+        names: list[str],
+        state_names: tuple[str, ...],
+        control_names: tuple[str, ...],
+        prefix: str = "track",
     ) -> None:
-        """Per-control-step errors and controls of each case (from a recorded rollout)."""
+        """Per-control-step errors and controls of each case (from a recorded rollout), as
+        ``<prefix>/error_pct/<case>/<state>`` and ``<prefix>/control/<case>/<control>`` at step k."""
         if self.writer is None or result.error_pct is None:
             return
         err = result.error_pct.detach().cpu()
@@ -46,10 +52,10 @@ class RunLogger:
                 if bool(result.diverged[i]) and float(result.t[k]) >= float(result.diverged_at_s[i]):
                     continue
                 for j, s in enumerate(state_names):
-                    self.record(f"track/error_pct/{name}/{s}", float(err[k, i, j]))
+                    self.record(f"{prefix}/error_pct/{name}/{s}", float(err[k, i, j]))
                 if k < u.shape[0]:
                     for j, c in enumerate(control_names):
-                        self.record(f"track/control/{name}/{c}", float(u[k, i, j]))
+                        self.record(f"{prefix}/control/{name}/{c}", float(u[k, i, j]))
             self.dump(k)
 
     def figure(self, tag: str, fig: Figure, step: int = 0) -> None:

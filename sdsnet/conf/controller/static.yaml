@@ -1,7 +1,5 @@
-# The static inverse-dynamics controller u = p(q, v(q)) (no dynamic feedback).
+# The static inverse-dynamics controller u = p(q, v(q)) (no dynamic feedback); the speed field comes
+# with the plant (conf/task/<plant>.yaml).
 _target_: sdsnet.control.StaticController
 gain: 0.0
 clip: false
-speed_field:
-  _target_: sdsnet.control.ProportionalField
-  field_gain: 0.3

@@ -1,45 +1,44 @@
 # @package _global_
-# Learning while controlling (SPEC §2.6): the network learns the bioreactor's inverse dynamics
-# online from SDS-controlled action–response pairs on the nominal plant, then runs the Fig. 3
-# protocol on a plant whose γ is 13 % above the one it learnt on, with and without SDS feedback.
+# Learning while controlling (SPEC §2.6), the main job: the network learns the plant's inverse
+# dynamics online from SDS-controlled action–response pairs on the nominal plant, then runs the
+# plant's evaluation protocol under the plant's evaluation perturbation (perturbation=task). On the
+# bioreactor: the Fig. 3 protocol on a plant whose γ is 13 % above the one it learnt on. Everything
+# plant-specific (boxes, steps, speed field, Λ, protocol) comes from conf/task/<plant>.yaml, so
+# `plant=arm network=rbf perturbation=payload` learns and evaluates the arm the same way.
 defaults:
+  - /schema/experiment@experiment: learn
   - override /network: pda
-  - override /perturbation: mismatch
-
-perturbation:
-  plant_scale:
-    gamma: 1.13
+  - override /perturbation: task
 
 experiment:
   name: learn_bioreactor
-  runner: sdsnet.run.online.run
   train:
     episodes: 12
     batch: 64                        # plants learning in parallel
-    episode_s: 50.0
-    region_low: [0.05, 0.55]         # operating region the network covers (c1, c2)
-    region_high: [0.35, 0.95]
-    setpoint_low: [0.10, 0.76]       # set-points drawn uniformly from this box
-    setpoint_high: [0.20, 0.90]
-    start_low: [0.07, 0.70]          # start states drawn uniformly from this box
-    start_high: [0.25, 0.92]
+    episode_s: ${task.episode_s}
+    region_low: ${task.region_low}   # operating region the network covers
+    region_high: ${task.region_high}
+    setpoint_low: ${task.setpoint_low}   # set-points drawn uniformly from this box
+    setpoint_high: ${task.setpoint_high}
+    start_low: ${task.start_low}     # start states drawn uniformly from this box
+    start_high: ${task.start_high}
     babble_episodes: 1               # motor babbling with random held actions first
-    babble_u_low: [0.3, 0.0]
-    babble_u_high: [1.3, 0.3]
+    babble_u_low: ${task.babble_u_low}
+    babble_u_high: ${task.babble_u_high}
     babble_hold_steps: 4
     exploration_noise: 0.01          # std of Gaussian noise added to the SDS action
     pair_state: start                # the pair's state: start | midpoint | end of the interval
-    eval_every: 4                    # Fig. 3 evaluation every N episodes (0: only at the end)
+    eval_every: 4                    # evaluation every N episodes (0: only at the end)
     checkpoint_every: 4
-    grid_points: 9                   # probe grid per dimension for the network error and λ_min(D + Dᵀ)
+    grid_points: ${task.grid_points} # probe grid per dimension for the network error and λ_min(D + Dᵀ)
     probe_low: null                  # probe box (null: the set-point box, where the network controls)
     probe_high: null
     progress: true
-  # evaluation: the Fig. 3 protocol with the learned network
-  q0: [0.0737, 0.8760]
-  setpoints: [[0.1287, 0.8688], [0.1737, 0.7978]]
-  phase_s: 50.0
-  settle_threshold_pct: 2.0
+  # evaluation: the plant's protocol (conf/protocol/, via conf/task/<plant>.yaml) with the learned network
+  q0: ${task.protocol.q0}
+  setpoints: ${task.protocol.setpoints}
+  phase_s: ${task.protocol.phase_s}
+  settle_threshold_pct: ${task.protocol.settle_threshold_pct}
   cases:
     learned_feedback: {model: network, feedback: true, perturbed: true}
     learned_no_feedback: {model: network, feedback: false, perturbed: true}

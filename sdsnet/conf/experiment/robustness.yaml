@@ -4,14 +4,13 @@
 # a learned network with `python scripts/evaluate.py checkpoint=PATH experiment=robustness`, or on
 # the analytic nominal model with `python scripts/train.py experiment=robustness`.
 defaults:
+  - /schema/experiment@experiment: tracking
+  - /protocol@experiment: fig3
+  - override /plant: bioreactor
   - override /perturbation: none
 
 experiment:
   name: robustness
-  q0: [0.0737, 0.8760]
-  setpoints: [[0.1287, 0.8688], [0.1737, 0.7978]]
-  phase_s: 50.0
-  settle_threshold_pct: 2.0
   cases:   # plant_scale: the true plant's parameter = factor × nominal
     gamma_x0.90_feedback: {model: network, feedback: true, plant_scale: {gamma: 0.90}}
     gamma_x0.90_static: {model: network, feedback: false, plant_scale: {gamma: 0.90}}

@@ -1,9 +1,11 @@
-"""Build plant, model, controller and protocol from a resolved config, validating everything first."""
+"""The shared builders: device and dtype, plant, perturbation, network, controller, cases and protocol
+from a resolved config, each validated before anything runs; every experiment uses them."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any, Optional
 
 import torch
 from hydra.errors import InstantiationException
@@ -11,11 +13,9 @@ from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from sdsnet.control.controllers import Controller
-from sdsnet.models.analytic import AnalyticInverse
 from sdsnet.models.base import InverseModel, LearnedInverse, MixedInverse
 from sdsnet.perturbations.mismatch import ParameterMismatch, Perturbation
-from sdsnet.perturbations.payload import InformedInverse
-from sdsnet.plants.base import ControlAffinePlant, _as_dtype
+from sdsnet.plants.base import ControlAffinePlant, as_dtype
 from sdsnet.sim.rollout import Protocol, RolloutResult, rollout
 
 CASE_KEYS = {"model", "feedback", "perturbed", "gain", "plant_params", "plant_scale"}
@@ -23,16 +23,23 @@ CASE_MODELS = ("exact", "network")
 
 
 @dataclass
-class Case:
-    """One episode of an experiment: which model, with or without dynamic feedback, perturbed or not."""
+class CaseSpec:
+    """One entry of ``experiment.cases`` (the schema): which model, with or without dynamic feedback,
+    perturbed or not, its own Λ and true-plant parameters."""
 
-    name: str
-    model: str = "network"
-    feedback: bool = True
-    perturbed: bool = True
-    gain: float | None = None
-    plant_params: dict | None = None
-    plant_scale: dict | None = None
+    model: str = "network"  # exact (analytic inverse of the true plant) | network
+    feedback: bool = True  # SDS feedback on (the configured Λ) or off (Λ = 0)
+    perturbed: bool = True  # the perturbation's plant changes and events apply
+    gain: Optional[float] = None  # noqa: UP007 - OmegaConf reads the schema's annotations
+    plant_params: Optional[dict[str, Any]] = None  # noqa: UP007 - true-plant parameters (absolute)
+    plant_scale: Optional[dict[str, Any]] = None  # noqa: UP007 - true-plant parameters (× nominal)
+
+
+@dataclass
+class Case(CaseSpec):
+    """One episode of an experiment: a ``CaseSpec`` and its name (its key in ``experiment.cases``)."""
+
+    name: str = ""
 
 
 @dataclass
@@ -71,6 +78,80 @@ def instantiate_checked(node: DictConfig, key: str, **kwargs: object) -> object:
         if isinstance(cause, (ValueError, TypeError)):
             raise ValueError(f"{key}: {cause}") if isinstance(cause, TypeError) else cause from exc
         raise
+
+
+def check_seed(seed: object) -> int:
+    """``seed`` must be a non-negative integer (a bool, a float or a negative number is refused)."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed={seed!r} must be an integer >= 0")
+    return seed
+
+
+def runtime(cfg: DictConfig) -> tuple[torch.device, torch.dtype]:
+    """The run's ``device`` and ``dtype``, with ``seed`` checked (every builder starts here)."""
+    check_seed(cfg.seed)
+    return resolve_device(str(cfg.device)), as_dtype(str(cfg.dtype))
+
+
+def option_name(group: str, node: DictConfig) -> str:
+    """The shipped option of ``group`` whose ``_target_`` is ``node._target_`` (for messages), else the class."""
+    from sdsnet.run.config import group_config, group_options
+
+    target = str(node.get("_target_"))
+    for name in group_options(group):
+        try:
+            if str(group_config(group, name).get("_target_")) == target:
+                return name
+        except Exception:  # noqa: BLE001 - a message helper never fails the run
+            continue
+    return target.rsplit(".", 1)[-1]
+
+
+def build_plant(cfg: DictConfig, device: torch.device, dtype: torch.dtype) -> ControlAffinePlant:
+    """The nominal plant of ``cfg.plant`` on ``device`` in ``dtype``."""
+    return instantiate_checked(cfg.plant, "plant", dtype=dtype, device=device)
+
+
+def build_perturbation(cfg: DictConfig, nominal: ControlAffinePlant) -> Perturbation:
+    """``cfg.perturbation``, checked against the plant: a perturbation that does not fit it (a payload
+    on a plant without one, a parameter the plant does not have) fails in one line naming both groups."""
+    perturbation: Perturbation = instantiate_checked(cfg.perturbation, "perturbation")
+    try:
+        perturbation.validate(nominal)
+    except ValueError as exc:
+        pert, plant = option_name("perturbation", cfg.perturbation), option_name("plant", cfg.plant)
+        raise ValueError(f"perturbation={pert} does not fit plant={plant}: {exc}") from exc
+    return perturbation
+
+
+def check_gain(value: object, key: str) -> float:
+    """Λ: a finite number >= 0 (``controller.gain=abc`` names the key, not a float conversion)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < math.inf:
+        raise ValueError(f"{key}={value!r} must be a finite number >= 0 (Λ in 1/s)")
+    return float(value)
+
+
+def build_controller(
+    ctl_cfg: DictConfig,
+    model: InverseModel,
+    control_dt: float,
+    plant: ControlAffinePlant,
+    gains: list[float] | None = None,
+) -> Controller:
+    """Any controller of ``conf/controller/`` (SDS, static, PI, DOB, TDC, FEL) around ``model``, with
+    the run's control interval and the plant's actuator box; ``gains`` (one Λ per batch element)
+    replace ``controller.gain`` for controllers that have one."""
+    node = OmegaConf.create(OmegaConf.to_container(ctl_cfg, resolve=True))
+    kwargs: dict[str, object] = {"model": model, "control_dt": float(control_dt)}
+    if "gain" in node:  # FEL has a feedback_gain instead
+        check_gain(node.gain, "controller.gain")
+        if gains is not None:
+            kwargs["gain"] = gains
+    kwargs.update(u_low=plant.u_low, u_high=plant.u_high)
+    controller = instantiate_checked(node, "controller", **kwargs)
+    if not isinstance(controller, Controller):
+        raise ValueError(f"controller._target_={ctl_cfg._target_} is not an sdsnet Controller")
+    return controller
 
 
 def resolve_device(name: str) -> torch.device:
@@ -145,7 +226,12 @@ def make_network(
     network of the plant's sizes over the operating ``region`` (``(low, high)``)."""
     if is_learned(network_cfg):
         if region is None:
-            raise ValueError("a learned network needs an operating region (experiment.train.region_low/high)")
+            name = option_name("network", network_cfg)
+            raise ValueError(
+                f"network={name} is a learned network: learn it first (python scripts/train.py "
+                f"experiment=learn_bioreactor network={name}), then run this experiment on its checkpoint "
+                f"(python scripts/evaluate.py checkpoint=outputs/learn_bioreactor/<run>/checkpoint.pt experiment=...)"
+            )
         return instantiate_checked(
             network_cfg, "network", n=nominal.n, m=nominal.m, region_low=list(region[0]), region_high=list(region[1])
         )
@@ -165,12 +251,10 @@ def build(
     rebuilds them from a checkpoint); ``network`` uses an existing module instead (online
     learning evaluates the network it trains); ``region`` is a learned network's operating region.
     """
-    device = resolve_device(str(cfg.device))
-    dtype = _as_dtype(str(cfg.dtype))
+    device, dtype = runtime(cfg)
     exp = cfg.experiment
-    nominal: ControlAffinePlant = instantiate_checked(cfg.plant, "plant", dtype=dtype, device=device)
-    perturbation: Perturbation = instantiate_checked(cfg.perturbation, "perturbation")
-    perturbation.validate(nominal)
+    nominal = build_plant(cfg, device, dtype)
+    perturbation = build_perturbation(cfg, nominal)
     cases = parse_cases(exp.cases)
 
     plant = nominal.stacked([case_plant_params(c, nominal, perturbation, f"experiment.cases.{c.name}") for c in cases])
@@ -185,28 +269,15 @@ def build(
     schedule = perturbation.schedule(plant, [c.perturbed for c in cases])  # events during the episode
     for kind in used:
         if kind == "exact":  # the exact model also knows the events (e.g. a grasped payload)
-            exact = AnalyticInverse(plant)
-            if schedule is not None and hasattr(schedule, "payload"):
-                exact = InformedInverse(plant, schedule, torch.ones(len(cases), dtype=torch.bool, device=device))
-            models.append(exact)
+            models.append(perturbation.reference_model(plant, schedule, len(cases)))
         else:
             models.append(network)
     model = MixedInverse(models, torch.tensor(choice, device=device))
 
     ctl_cfg = controller_cfg or cfg.controller
-    base_gain = float(ctl_cfg.get("gain", 0.0))
+    base_gain = check_gain(ctl_cfg.get("gain", 0.0), "controller.gain")
     gains = [(c.gain if c.gain is not None else base_gain) if c.feedback else 0.0 for c in cases]
-    if base_gain < 0:
-        raise ValueError(f"controller.gain={base_gain} must be >= 0")
-    controller: Controller = instantiate_checked(
-        ctl_cfg,
-        "controller",
-        model=model,
-        gain=gains,
-        control_dt=float(cfg.sim.control_dt),
-        u_low=plant.u_low,
-        u_high=plant.u_high,
-    )
+    controller = build_controller(ctl_cfg, model, float(cfg.sim.control_dt), plant, gains)
 
     batch = len(cases)
     q0 = torch.as_tensor(OmegaConf.to_container(exp.q0, resolve=True), dtype=dtype)
@@ -233,10 +304,14 @@ def build(
     return Setup(nominal, plant, network, model, controller, protocol, perturbation, cases, device, dtype, schedule)
 
 
-def simulate(cfg: DictConfig, setup: Setup, record: bool = True) -> RolloutResult:
-    """The configured rollout of ``setup``: sensor noise ``sim.measurement_noise`` from a generator
-    seeded with ``cfg.seed``, the perturbation's events, no autograd."""
-    generator = torch.Generator(device="cpu").manual_seed(int(cfg.seed))
+def simulate(
+    cfg: DictConfig, setup: Setup, record: bool = True, generator: torch.Generator | None = None
+) -> RolloutResult:
+    """The configured rollout of ``setup``: sensor noise ``sim.measurement_noise`` drawn from
+    ``generator`` (default: seeded with ``cfg.seed``, the run context's main stream), the
+    perturbation's events, no autograd."""
+    if generator is None:
+        generator = torch.Generator(device="cpu").manual_seed(int(cfg.seed))
     with torch.no_grad():
         return rollout(
             setup.plant,

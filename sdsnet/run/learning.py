@@ -1,0 +1,271 @@
+"""Online learning (SPEC §2.6), the science: the budget (``TrainSettings``), the probe that compares the
+network with the analytic inverse, and the loop body ``OnlineLearner.run_episode`` (measure →
+control → step the plant → learn). ``sdsnet.run.online.Learn`` runs it as an experiment."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Optional
+
+import torch
+from omegaconf import MISSING, DictConfig, OmegaConf
+from torch import Tensor
+
+from sdsnet.analysis.sp import sp_lambda_min
+from sdsnet.control.controllers import Controller
+from sdsnet.control.speed_field import SpeedField
+from sdsnet.integrators import substeps
+from sdsnet.models.analytic import AnalyticInverse
+from sdsnet.models.base import LearnedInverse
+from sdsnet.plants.base import ControlAffinePlant
+from sdsnet.run.context import stream_generator
+from sdsnet.run.builders import build_controller
+
+PAIR_STATES = ("start", "midpoint", "end")
+
+
+@dataclass
+class TrainSettings:
+    """``experiment.train``: the online-learning budget and how episodes are drawn.
+
+    The schema of the ``train:`` node (unknown keys and wrong types fail at compose time); the
+    plant-specific boxes default to the plant's ``task`` (``conf/task/<plant>.yaml``); ``from_cfg``
+    checks ranges and the boxes against the plant."""
+
+    episodes: int = MISSING
+    batch: int = MISSING  # plants learning in parallel
+    episode_s: float = MISSING
+    region_low: list[float] = MISSING  # the operating region the network covers
+    region_high: list[float] = MISSING
+    setpoint_low: list[float] = MISSING  # set-points drawn uniformly from this box
+    setpoint_high: list[float] = MISSING
+    start_low: list[float] = MISSING  # start states drawn uniformly from this box
+    start_high: list[float] = MISSING
+    babble_episodes: int = 1
+    babble_u_low: list[float] = field(default_factory=list)
+    babble_u_high: list[float] = field(default_factory=list)
+    babble_hold_steps: int = 4
+    exploration_noise: float = 0.0
+    pair_state: str = "start"
+    eval_every: int = 5
+    checkpoint_every: int = 5
+    grid_points: int = 9
+    probe_low: Optional[list[float]] = None  # noqa: UP007 - OmegaConf reads the schema's annotations
+    probe_high: Optional[list[float]] = None  # noqa: UP007
+    progress: bool = True
+
+    @classmethod
+    def from_cfg(cls, cfg: DictConfig, plant: ControlAffinePlant) -> TrainSettings:
+        raw = OmegaConf.to_container(cfg, resolve=True)
+        unknown = sorted(set(raw) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ValueError(f"experiment.train: unknown key(s) {unknown}; allowed: {sorted(cls.__dataclass_fields__)}")
+        missing = sorted(k for k, v in raw.items() if v == "???")
+        if missing:
+            raise ValueError(f"experiment.train: missing key(s) {missing}")
+        s = cls(**raw)
+        for key in (
+            "episodes",
+            "batch",
+            "babble_hold_steps",
+            "grid_points",
+            "babble_episodes",
+            "eval_every",
+            "checkpoint_every",
+        ):
+            if isinstance(getattr(s, key), bool) or not isinstance(getattr(s, key), int):
+                raise ValueError(f"experiment.train.{key}={getattr(s, key)!r} must be an integer")
+        for key in ("episode_s", "exploration_noise"):
+            value = getattr(s, key)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"experiment.train.{key}={value!r} must be a finite number")
+        for key in ("episodes", "batch", "babble_hold_steps", "grid_points"):
+            if int(getattr(s, key)) < 1:
+                raise ValueError(f"experiment.train.{key}={getattr(s, key)} must be an integer >= 1")
+        for key in ("babble_episodes", "eval_every", "checkpoint_every"):
+            if int(getattr(s, key)) < 0:
+                raise ValueError(f"experiment.train.{key}={getattr(s, key)} must be an integer >= 0")
+        if not s.episode_s > 0:
+            raise ValueError(f"experiment.train.episode_s={s.episode_s} must be > 0")
+        if not s.exploration_noise >= 0:
+            raise ValueError(f"experiment.train.exploration_noise={s.exploration_noise} must be >= 0")
+        if s.pair_state not in PAIR_STATES:
+            raise ValueError(f"experiment.train.pair_state={s.pair_state!r}; allowed: {list(PAIR_STATES)}")
+        if s.probe_low is None:
+            s.probe_low = list(s.setpoint_low)
+        if s.probe_high is None:
+            s.probe_high = list(s.setpoint_high)
+        for lo_key, hi_key in (
+            ("region_low", "region_high"),
+            ("setpoint_low", "setpoint_high"),
+            ("start_low", "start_high"),
+            ("probe_low", "probe_high"),
+        ):
+            lo = torch.tensor(getattr(s, lo_key), dtype=torch.float64)
+            hi = torch.tensor(getattr(s, hi_key), dtype=torch.float64)
+            plant.validate_state(lo, f"experiment.train.{lo_key}")
+            plant.validate_state(hi, f"experiment.train.{hi_key}")
+            if not bool((lo <= hi).all()):
+                raise ValueError(f"experiment.train.{lo_key}={lo.tolist()} must be <= {hi_key}={hi.tolist()}")
+        if s.babble_episodes > 0:
+            for key in ("babble_u_low", "babble_u_high"):
+                if len(getattr(s, key)) != plant.m:
+                    raise ValueError(
+                        f"experiment.train.{key}={getattr(s, key)}: needs {plant.m} values "
+                        f"({', '.join(plant.control_names)})"
+                    )
+        return s
+
+
+def _uniform(gen: torch.Generator, low: list[float], high: list[float], batch: int, like: Tensor) -> Tensor:
+    lo = torch.tensor(low, dtype=torch.float64)
+    hi = torch.tensor(high, dtype=torch.float64)
+    r = torch.rand(batch, lo.shape[0], generator=gen, dtype=torch.float64)
+    return (lo + r * (hi - lo)).to(like.device, like.dtype)
+
+
+class Probe:
+    """A fixed grid to measure the network against the analytic inverse of the nominal plant.
+
+    ``q`` spans ``grid_points`` per dimension of the probe box (default: the set-point box, where
+    the network has to control); ``qdot`` takes, at each grid point,
+    the desired velocities towards a few set-points of the set-point box (the velocities SDS asks
+    the model for). Reports the relative RMS error ``‖p − p_true‖ / ‖p_true‖`` and the smallest
+    eigenvalue of ``D + Dᵀ`` over the grid.
+    """
+
+    def __init__(self, plant: ControlAffinePlant, s: TrainSettings, speed_field: SpeedField) -> None:
+        axes = [
+            torch.linspace(lo, hi, s.grid_points, dtype=plant.dtype, device=plant.device)
+            for lo, hi in zip(s.probe_low, s.probe_high)
+        ]
+        grid = torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, plant.n)
+        corners = (
+            torch.stack(
+                torch.meshgrid(
+                    *[torch.tensor([lo, hi], dtype=plant.dtype) for lo, hi in zip(s.setpoint_low, s.setpoint_high)],
+                    indexing="ij",
+                ),
+                dim=-1,
+            )
+            .reshape(-1, plant.n)
+            .to(plant.device)
+        )
+        targets = torch.cat((corners, 0.5 * (corners.min(0).values + corners.max(0).values).unsqueeze(0)))
+        self.q = grid.repeat_interleave(targets.shape[0], dim=0)
+        self.qdot = speed_field(self.q, targets.repeat(grid.shape[0], 1))
+        self.plant = plant
+        self.oracle = AnalyticInverse(plant)
+        with torch.no_grad():
+            self.u_true = self.oracle(self.q, self.qdot)
+
+    def measure(self, network: LearnedInverse) -> dict[str, float]:
+        with torch.no_grad():
+            u = network(self.q, self.qdot)
+            err = float((u - self.u_true).square().sum(-1).mean().sqrt() / self.u_true.square().sum(-1).mean().sqrt())
+            coverage = float(network.coverage(self.q).mean())
+        lam = float(sp_lambda_min(network, self.plant, self.q, self.qdot).min())
+        return {"network_error_rel": err, "sp_lambda_min": lam, "coverage": coverage}
+
+
+
+class OnlineLearner:
+    """The state of one online-learning run and its loop body (``run_episode``).
+
+    Built by ``make_learner(cfg)``, which validates everything before any learning. Randomness
+    (start states, set-points, babbling actions, exploration noise) comes from ``self.gen``, seeded
+    with ``cfg.seed`` and saved by ``state()``, so a resumed run continues identically.
+    """
+
+    def __init__(self, cfg: DictConfig, nominal: ControlAffinePlant, network: LearnedInverse, s: TrainSettings):
+        self.cfg, self.nominal, self.network, self.s = cfg, nominal, network, s
+        self.dt = float(cfg.sim.dt)
+        self.control_dt = float(cfg.sim.control_dt)
+        self.n_sub = substeps(self.dt, self.control_dt)
+        self.integrator = str(cfg.sim.integrator)
+        self.steps = round(s.episode_s / self.control_dt)
+        if self.steps < 2:
+            raise ValueError(f"experiment.train.episode_s={s.episode_s} must span at least 2 control intervals")
+        self.controller: Controller = build_controller(cfg.controller, network, self.control_dt, nominal)
+        self.probe = Probe(nominal, s, self.controller.speed_field)
+        self.gen = stream_generator(int(cfg.seed))  # the run's main stream
+        self.like = torch.empty(0, dtype=nominal.dtype, device=nominal.device)
+        self.episode, self.control_steps, self.wall_s = 0, 0, 0.0
+        self.history: dict[str, list[float]] = {}
+
+    def state(self) -> dict:
+        """Counters, generator state and learning curves (tensors and primitives only)."""
+        return {
+            "episode": self.episode,
+            "generator_state": self.gen.get_state(),
+            "control_steps": self.control_steps,
+            "wall_s": self.wall_s,
+            "history": self.history,
+        }
+
+    def load(self, ts: dict) -> None:
+        """Restore what ``state`` returned."""
+        self.gen.set_state(ts["generator_state"])
+        self.episode, self.control_steps = int(ts["episode"]), int(ts["control_steps"])
+        self.wall_s = float(ts["wall_s"])
+        self.history = {k: list(v) for k, v in ts["history"].items()}
+
+    def run_episode(self) -> dict[str, float]:
+        """One episode of ``batch`` plants: measure → control → step → learn; returns its statistics."""
+        s, plant, network, controller = self.s, self.nominal, self.network, self.controller
+        start = time.perf_counter()
+        q = _uniform(self.gen, s.start_low, s.start_high, s.batch, self.like)
+        q_star = _uniform(self.gen, s.setpoint_low, s.setpoint_high, s.batch, self.like)
+        babbling = self.episode < s.babble_episodes
+        noise = torch.randn(self.steps, s.batch, plant.m, generator=self.gen, dtype=torch.float64)
+        noise = noise.to(plant.device, plant.dtype)
+        if babbling:
+            held = _uniform(self.gen, s.babble_u_low, s.babble_u_high, s.batch * self.steps, self.like)
+            held = held.reshape(self.steps, s.batch, -1)
+            held = held[(torch.arange(self.steps) // s.babble_hold_steps) * s.babble_hold_steps]
+        controller.reset(q)
+        active = torch.ones(s.batch, dtype=torch.bool, device=plant.device)
+        sq_err = torch.zeros(s.batch, plant.n, dtype=plant.dtype, device=plant.device)
+        samples = torch.zeros(s.batch, dtype=plant.dtype, device=plant.device)  # per element, until it diverged
+        scale = plant.error_scale(q_star)
+        stats_sum: dict[str, float] = {}
+        stats_n: dict[str, int] = {}
+        rejected = 0
+        for k in range(self.steps):
+            with torch.no_grad():
+                u = held[k] if babbling else controller.act(q, q_star, active=active)
+                u = plant.clip(u + s.exploration_noise * noise[k])
+                u = torch.where(active.unsqueeze(-1), u, torch.zeros_like(u))
+                q_next = plant.advance(q, u, self.dt, self.n_sub, self.integrator)
+                ok = active & plant.in_domain(q_next) & torch.isfinite(u).all(-1)
+                response = (q_next - q) / self.control_dt  # the measured response over the interval
+                at = {"start": q, "midpoint": 0.5 * (q + q_next), "end": q_next}[s.pair_state]
+            if bool(ok.any()):  # the pair: (state, response) -> the effective action u = p(q, v) + w
+                stats = network.update(at[ok], response[ok], u[ok])
+                rejected += int(stats.get("rejected", 0.0))
+                for key, value in stats.items():  # every statistic learn() returns, averaged over the episode
+                    if key != "rejected" and math.isfinite(float(value)):
+                        stats_sum[key] = stats_sum.get(key, 0.0) + float(value)
+                        stats_n[key] = stats_n.get(key, 0) + 1
+            self.control_steps += int(ok.sum())
+            with torch.no_grad():
+                q = torch.where(ok.unsqueeze(-1), q_next, q)
+                active = ok
+                err = 100.0 * (q - q_star) / scale
+                sq_err += torch.where(active.unsqueeze(-1), err.square(), torch.zeros_like(err))
+                samples += active.to(samples.dtype)
+        self.wall_s += time.perf_counter() - start
+        self.episode += 1
+
+        # the RMS over the episodes that did not diverge (NaN if all did: not logged)
+        rms = (sq_err[active].sum(0) / samples[active].sum()).sqrt()
+        row = {f"track/rms_error_pct/{name}": float(rms[j]) for j, name in enumerate(plant.state_names)}
+        row["track/diverged"] = float(s.batch - int(active.sum()))
+        row.update({f"learn/{k}": stats_sum[k] / stats_n[k] for k in stats_sum})
+        row["learn/rejected_updates"] = float(rejected)
+        row["learn/units"] = float(network.num_units())
+        row["learn/control_steps"] = float(self.control_steps)
+        row.update({f"learn/{k}": v for k, v in self.probe.measure(network).items()})
+        return row

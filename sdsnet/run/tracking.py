@@ -1,0 +1,131 @@
+"""Tracking experiments (``fig3``, ``fig3_clipped``, ``gain_limit``, ``linear_step``, ``robustness``):
+one batched rollout of a set-point protocol over the experiment's cases."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import torch
+from omegaconf import MISSING
+
+import sdsnet
+from sdsnet.models.base import InverseModel
+from sdsnet.run.context import RunContext
+from sdsnet.run.experiment import Experiment
+from sdsnet.run.figures import tracking_figure
+from sdsnet.run.metrics import case_metrics, format_table
+from sdsnet.run.builders import CaseSpec, Setup, build, simulate
+from sdsnet.sim.rollout import RolloutResult
+
+log = logging.getLogger("sdsnet")
+
+
+@dataclass
+class TrackingConfig:
+    """``experiment:`` of a tracking run: the protocol (often composed from ``protocol/``) and the cases."""
+
+    _target_: str = "sdsnet.run.tracking.Tracking"
+    name: str = MISSING
+    q0: list[float] = MISSING  # start state, one value per state
+    setpoints: list[list[float]] = MISSING  # one set-point per phase
+    phase_s: float = MISSING  # seconds per phase
+    settle_threshold_pct: float = 2.0  # settle time: |e| stays below this (%)
+    cases: dict[str, CaseSpec] = field(default_factory=dict)  # one episode per case, in one batched rollout
+    smoke: dict[str, Any] = field(default_factory=lambda: {"phase_s": 5.0})  # debug=smoke budget
+
+
+def case_table(setup: Setup, runs: dict[str, dict]) -> list[dict]:
+    """One row per case: what it is (model, feedback, true-plant parameters) and its worst phase-end error."""
+    rows = []
+    for c in setup.cases:
+        m = runs[c.name]
+        worst = None
+        if not m["diverged"]:
+            worst = [max(abs(p[j]) for p in m["phase_end_error_pct"]) for j in range(len(setup.plant.state_names))]
+        overrides = {**(c.plant_params or {}), **{f"{k}_scale": v for k, v in (c.plant_scale or {}).items()}}
+        rows.append(
+            {
+                "case": c.name,
+                "model": c.model,
+                "feedback": c.feedback,
+                "perturbed": c.perturbed,
+                "plant": overrides,
+                "max_abs_phase_end_error_pct": worst,
+                "diverged": m["diverged"],
+            }
+        )
+    return rows
+
+
+def summary(setup: Setup, table: list[dict]) -> dict[str, float | None]:
+    """What a sweeper minimises: the worst |phase-end error| of the first state over the cases that
+    use the configured model with feedback (``None`` if one diverged; all cases if none qualifies)."""
+    chosen = [r for r, c in zip(table, setup.cases) if c.model == "network" and c.feedback] or table
+    worst = [r["max_abs_phase_end_error_pct"] for r in chosen]
+    value = None if any(w is None for w in worst) else max(w[0] for w in worst)
+    return {"worst_phase_end_abs_error_pct": value, "diverged": sum(int(r["diverged"]) for r in table)}
+
+
+def tracking_outputs(ctx: RunContext, setup: Setup, result: RolloutResult, title: str, step: int = 0) -> dict:
+    """Metrics of a recorded tracking rollout, its per-control-step TensorBoard curves and its figure."""
+    names = [c.name for c in setup.cases]
+    plant = setup.plant
+    runs = case_metrics(result, names)
+    table = case_table(setup, runs)
+    metrics = {
+        "experiment": str(ctx.cfg.experiment.name),
+        "runs": runs,
+        "table": table,
+        "summary": summary(setup, table),
+        "env_steps_per_s": round(result.env_steps_per_s, 1),
+    }
+    logger = ctx.logger
+    logger.trajectories(result, names, plant.state_names, plant.control_names, prefix="track" if not step else "eval")
+    for name, m in runs.items():
+        for p, errs in enumerate(m["phase_end_error_pct"]):
+            for s, e in zip(plant.state_names, errs):
+                if e is not None:
+                    logger.record(f"metrics/{name}/phase{p + 1}_end_error_pct/{s}", e)
+        logger.record(f"metrics/{name}/diverged", m["diverged"])
+    logger.record("perf/env_steps_per_s", result.env_steps_per_s)
+    logger.dump(step)
+    if ctx.wants_figures:
+        ideal = torch.stack([plant.inverse(qs, torch.zeros_like(qs)) for qs in result.q_star])
+        fig = tracking_figure(result, names, plant.state_names, plant.control_names, ideal, title=title)
+        ctx.figure(str(ctx.cfg.experiment.name), fig, step=step, tag="figures/tracking")
+    return metrics
+
+
+class Tracking(Experiment):
+    """The set-point protocol of ``experiment`` (q0, set-points, phases) over ``experiment.cases``,
+    one episode per case in one batched rollout; the checkpoint holds the model the cases used."""
+
+    schema: ClassVar[type] = TrackingConfig
+    schema_name: ClassVar[str] = "tracking"
+
+    def __init__(self, cfg, network: InverseModel | None = None) -> None:  # noqa: ANN001 - DictConfig
+        super().__init__(cfg, network)
+        self.setup = build(cfg, network=network)
+        self.network = self.setup.network
+
+    def run(self, ctx: RunContext) -> dict:
+        setup = self.setup
+        log.info(
+            "sdsnet %s | %s | plant %s | %s",
+            sdsnet.__version__,
+            ctx.cfg.experiment.name,
+            setup.nominal,
+            setup.perturbation.describe(),
+        )
+        result = simulate(ctx.cfg, setup, generator=ctx.generator())
+        title = f"{ctx.cfg.experiment.name}: {setup.perturbation.describe()}"
+        metrics = tracking_outputs(ctx, setup, result, title)
+        ctx.checkpoint(setup.network, setup.controller.state_dict())
+        log.info("\n%s", format_table(metrics["runs"], setup.plant.state_names))
+        log.info("%.3g env-steps/s", result.env_steps_per_s)
+        return metrics
+
+    def objects(self) -> dict[str, Any]:
+        return {"experiment": self, "setup": self.setup, "network": self.setup.network}
