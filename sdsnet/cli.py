@@ -2,12 +2,19 @@
 
 Each is a thin Hydra application over the configs shipped in the package (``pkg://sdsnet.conf``);
 the work is done by the plain functions of ``sdsnet.run``, which tests call without a subprocess.
-A bad value or checkpoint ends the command with one line on stderr and exit status 2; the value
-of ``optimized_metric`` (when set) is returned so a Hydra sweeper can minimise it.
+A bad value or checkpoint ends a single run with one line ``error: ...`` on stderr and exit status 2.
+In a multirun (``-m``) the failed job is recorded as failed and the launcher goes on with the others;
+the sweep then ends non-zero naming the first failure. The value of ``optimized_metric`` (a dotted
+path into metrics.json, when set) is returned so that a Hydra sweeper (Optuna) can minimise it.
+
+``threads: N`` calls ``torch.set_num_threads(N)`` in each job before it works, so that parallel jobs
+(``hydra/launcher=submitit_local``, ``joblib``, ``ray``) do not oversubscribe the cores; null leaves
+torch's default (which joblib's and Ray's worker processes already cap at cores / jobs and 1).
 """
 
 from __future__ import annotations
 
+import logging
 import sys
 from collections.abc import Callable
 
@@ -17,6 +24,22 @@ from omegaconf import DictConfig
 
 from sdsnet.run.config import CONFIG_PATH
 
+log = logging.getLogger("sdsnet")
+
+
+def set_threads(threads: object) -> int:
+    """``torch.set_num_threads(threads)`` unless ``threads`` is None; returns torch's thread count.
+
+    ``ValueError`` unless ``threads`` is None or an integer >= 1.
+    """
+    import torch
+
+    if threads is not None:
+        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+            raise ValueError(f"threads={threads!r}: expected an integer >= 1, or null for torch's default")
+        torch.set_num_threads(threads)
+    return torch.get_num_threads()
+
 
 def _entry(config_name: str, fn_name: str) -> Callable[[], None]:
     @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name=config_name)
@@ -24,14 +47,23 @@ def _entry(config_name: str, fn_name: str) -> Callable[[], None]:
         import sdsnet.run as run
         from sdsnet.run.checkpoint import CheckpointError
 
+        hc = HydraConfig.get()
+        multirun = hc.mode.name == "MULTIRUN"
         try:
-            metrics, _ = getattr(run, fn_name)(cfg, HydraConfig.get().runtime.output_dir)
+            n = set_threads(cfg.get("threads"))
+            if multirun:
+                log.info("job %s (%s): torch threads %d", hc.job.num, hc.job.override_dirname or "no overrides", n)
+            metrics, _ = getattr(run, fn_name)(cfg, hc.runtime.output_dir)
+            return run.metric_value(metrics, cfg.get("optimized_metric"))
         except (CheckpointError, ValueError) as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            if HydraConfig.get().mode.name == "MULTIRUN":
-                raise  # a sweep records the failed job and goes on
-            sys.exit(2)
-        return run.metric_value(metrics, cfg.get("optimized_metric"))
+            if not multirun:
+                print(f"error: {exc}", file=sys.stderr)
+                sys.exit(2)
+            # a SystemExit would end the whole sweep: raise instead, so that the launcher records this
+            # job as failed (its log and stderr name it) and still runs the others
+            print(f"error: job {hc.job.num} ({hc.job.override_dirname}): {exc}", file=sys.stderr)
+            log.error("job failed: %s", exc)
+            raise
 
     return main
 

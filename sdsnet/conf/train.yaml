@@ -8,7 +8,7 @@ defaults:
   - task: ${plant}  # what experiments need to know about the plant: steps, speed field, Λ, boxes, protocol
   - experiment: learn_bioreactor   # the main job: the PDA map learns online, then Fig. 3 on a γ × 1.13 plant
   - optional debug: null           # debug=smoke: tiny budgets (experiment.smoke) for tests
-  - hparams_search: null         # hparams_search=fig3_gain|learn_pda: an Optuna search (a multirun)
+  - hparams_search: null           # hparams_search=fig3_gain|learn_pda: an Optuna search (a multirun)
 
 seed: 0          # every random stream of the run derives from it (an integer >= 0)
 smoke: false     # true (debug=smoke): apply experiment.smoke, the experiment's tiny budget
@@ -42,4 +42,5 @@ hydra:
     chdir: false
     config:
       override_dirname:
-        exclude_keys: [hparams_search]   # the same in every job of a search
+        # left out of the folder names: the search's name, and switches that do not change the results
+        exclude_keys: [hparams_search, output.tensorboard, output.figure, output.checkpoint]

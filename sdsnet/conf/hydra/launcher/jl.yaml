@@ -1,7 +1,0 @@
-# @package _global_
-defaults:
-  - /hydra/launcher/joblib@hydra.launcher
-threads: 1
-hydra:
-  launcher:
-    n_jobs: 2
