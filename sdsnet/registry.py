@@ -1,0 +1,253 @@
+"""The classes a config (and so a checkpoint) may name, by kind.
+
+A checkpoint is data, never code: its config's ``_target_`` strings are looked up here and never
+imported. Each registered class answers to
+
+* its canonical name ``module.qualname`` (computed from the class object, so a class that moves
+  between modules keeps working),
+* every package on its module path that re-exports it (``sdsnet.plants.Bioreactor`` for
+  ``sdsnet.plants.bioreactor.Bioreactor``, ``torch.optim.Adam`` for ``torch.optim.adam.Adam``),
+  found by reading the already-imported package modules, never by importing,
+* the names the shipped configs used when checkpoint format v1 was current (``V1_TARGETS``),
+* the aliases given to ``register``.
+
+Adding a plant, network, controller, perturbation or speed field of your own: define the class
+(subclassing ``ControlAffinePlant``, ``InverseModel``, ``Controller``, ``Perturbation`` or
+``SpeedField``), point a config's ``_target_`` at it, and register it before loading its
+checkpoints (an experiment class, a subclass of ``sdsnet.run.experiment.Experiment``, likewise as
+kind ``"experiment"``; sdsnet's own come from the kernel's table ``sdsnet.run.schema``)::
+
+    from sdsnet.registry import register
+    register("plant", MyPlant)                      # answers to mypkg.plants.MyPlant
+    register("plant", MyPlant, "mypkg.MyPlant")     # ... and to an alias (e.g. an older path)
+
+Unregistered classes still run and still write checkpoints; ``sdsnet.load_checkpoint`` refuses
+to rebuild them until they are registered.
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+
+import torch
+
+import sdsnet.control as _control
+import sdsnet.models as _models
+import sdsnet.perturbations as _perturbations
+import sdsnet.perturbations.payload as _payload
+import sdsnet.plants as _plants
+from sdsnet.control.controllers import Controller
+from sdsnet.control.speed_field import SpeedField
+from sdsnet.models.base import InverseModel
+from sdsnet.perturbations.mismatch import Perturbation
+from sdsnet.plants.base import ControlAffinePlant
+
+# kind -> the base class every registered class of that kind must derive from ("experiment": the
+# kernel's ``sdsnet.run.experiment.Experiment``, looked up when first needed: sdsnet.run imports this module)
+KINDS: dict[str, type | None] = {
+    "plant": ControlAffinePlant,
+    "network": InverseModel,
+    "controller": Controller,
+    "perturbation": Perturbation,
+    "speed_field": SpeedField,
+    "optimizer": torch.optim.Optimizer,
+    "experiment": None,
+}
+
+# The `_target_` strings of the shipped configs while checkpoint format v1 was current: v1 files
+# hold them, so they keep resolving (to the registered class of that kind and class name) even if
+# the module they name goes away.
+V1_TARGETS: dict[str, tuple[str, ...]] = {
+    "plant": (
+        "sdsnet.plants.Bioreactor",
+        "sdsnet.plants.LinearPlant",
+        "sdsnet.plants.arm.TwoLinkArm",
+        "sdsnet.plants.rotation2d.Rotation2D",
+    ),
+    "network": (
+        "sdsnet.models.AnalyticInverse",
+        "sdsnet.models.cmac.CMACInverse",
+        "sdsnet.models.llm.LLMInverse",
+        "sdsnet.models.mlp.MLPInverse",
+        "sdsnet.models.pda.PDAMap",
+        "sdsnet.models.rbf.RBFInverse",
+    ),
+    "controller": (
+        "sdsnet.control.SDSController",
+        "sdsnet.control.StaticController",
+        "sdsnet.control.baselines.PIController",
+        "sdsnet.control.baselines.DisturbanceObserver",
+        "sdsnet.control.baselines.TimeDelayControl",
+        "sdsnet.control.baselines.FeedbackErrorLearning",
+    ),
+    "perturbation": (
+        "sdsnet.perturbations.ParameterMismatch",
+        "sdsnet.perturbations.NoPerturbation",
+        "sdsnet.perturbations.payload.PayloadPerturbation",
+    ),
+    "speed_field": ("sdsnet.control.ProportionalField", "sdsnet.control.second_order.SecondOrderField"),
+    "optimizer": ("torch.optim.Adam", "torch.optim.AdamW", "torch.optim.SGD", "torch.optim.RMSprop"),
+}
+
+_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$")
+
+# kind -> {class: explicit aliases}; insertion order = registration order
+_classes: dict[str, dict[type, list[str]]] = {kind: {} for kind in KINDS}
+
+
+_experiments_loaded = False
+
+
+def _check_kind(kind: str) -> None:
+    if kind not in KINDS:
+        raise ValueError(f"registry: unknown kind {kind!r}; allowed: {list(KINDS)}")
+    if kind == "experiment":
+        _load_experiments()
+
+
+def _base(kind: str) -> type:
+    if kind == "experiment":
+        from sdsnet.run.experiment import Experiment
+
+        return Experiment
+    return KINDS[kind]
+
+
+def _load_experiments() -> None:
+    """Register sdsnet's own experiment classes (the kernel's table ``sdsnet.run.schema``), once.
+
+    Deferred to the first use of the kind: the experiment modules import ``sdsnet.run``, which
+    imports this module. Only that fixed table of sdsnet modules is imported, never a config's name.
+    """
+    global _experiments_loaded
+    if _experiments_loaded:
+        return
+    try:
+        from sdsnet.run.schema import experiment_classes
+    except ImportError:  # a kernel without the table: its experiments register themselves
+        _experiments_loaded = True
+        return
+    found = experiment_classes()  # an experiment module that fails to import fails here, loudly
+    _experiments_loaded = True
+    for cls in found.values():
+        register("experiment", cls)
+
+
+def canonical_name(cls: type) -> str:
+    """``module.qualname`` of ``cls``: where it is defined now."""
+    return f"{cls.__module__}.{cls.__qualname__}"
+
+
+def _reexports(cls: type) -> list[str]:
+    """The packages on ``cls``'s module path that export it under its own name (imported ones only)."""
+    parts = cls.__module__.split(".")
+    names = []
+    for i in range(len(parts) - 1, 0, -1):
+        package = ".".join(parts[:i])
+        module = sys.modules.get(package)
+        # the module's own namespace: no lazy ``__getattr__`` hooks, no imports
+        if module is not None and vars(module).get(cls.__name__) is cls:
+            names.append(f"{package}.{cls.__name__}")
+    return names
+
+
+def names(kind: str, cls: type) -> list[str]:
+    """Every dotted name under which ``cls`` is registered as ``kind``: canonical first."""
+    _check_kind(kind)
+    if cls not in _classes[kind]:
+        raise KeyError(f"registry: {canonical_name(cls)} is not a registered {kind}")
+    out = [canonical_name(cls), *_reexports(cls), *_classes[kind][cls]]
+    return list(dict.fromkeys(out))
+
+
+def classes(kind: str) -> tuple[type, ...]:
+    """The classes registered as ``kind``, in registration order."""
+    _check_kind(kind)
+    return tuple(_classes[kind])
+
+
+def lookup(kind: str, name: object) -> type | None:
+    """The registered class of ``kind`` that ``name`` (a config's ``_target_``) names, or ``None``.
+
+    Only the registry is consulted: nothing is imported.
+    """
+    _check_kind(kind)
+    if not isinstance(name, str):
+        return None
+    for cls, aliases in _classes[kind].items():
+        if name in aliases or name == canonical_name(cls) or name in _reexports(cls):
+            return cls
+    return None
+
+
+def register(kind: str, cls: type, *aliases: str) -> type:
+    """Register ``cls`` as a constructible class of ``kind`` (also under the dotted ``aliases``).
+
+    ``kind`` is one of ``KINDS``; ``cls`` must derive from that kind's base class. Registering a
+    class again adds aliases. An alias that already names another class of the kind is refused.
+    Returns ``cls``.
+    """
+    _check_kind(kind)
+    base = _base(kind)
+    if not isinstance(cls, type) or not issubclass(cls, base):
+        raise TypeError(f"registry: a {kind} must be a subclass of {canonical_name(base)}, got {cls!r}")
+    for alias in aliases:
+        if not isinstance(alias, str) or not _NAME.match(alias):
+            raise ValueError(f"registry: alias {alias!r} is not a dotted name")
+        other = lookup(kind, alias)
+        if other is not None and other is not cls:
+            raise ValueError(f"registry: {alias!r} already names the {kind} {canonical_name(other)}")
+    known = _classes[kind].setdefault(cls, [])
+    known.extend(a for a in aliases if a not in known)
+    return cls
+
+
+def unregister(kind: str, cls: type) -> None:
+    """Remove ``cls`` (and its aliases) from ``kind``; nothing happens if it is not registered."""
+    _check_kind(kind)
+    _classes[kind].pop(cls, None)
+
+
+def _register_builtin() -> None:
+    from sdsnet.control import baselines
+
+    builtin: dict[str, tuple[type, ...]] = {
+        "plant": (_plants.Bioreactor, _plants.LinearPlant, _plants.TwoLinkArm, _plants.Rotation2D),
+        "network": (
+            _models.AnalyticInverse,
+            _models.PDAMap,
+            _models.RBFInverse,
+            _models.CMACInverse,
+            _models.LLMInverse,
+            _models.MLPInverse,
+        ),
+        "controller": (
+            _control.SDSController,
+            _control.StaticController,
+            baselines.PIController,
+            baselines.DisturbanceObserver,
+            baselines.TimeDelayControl,
+            baselines.FeedbackErrorLearning,
+        ),
+        "perturbation": (
+            _perturbations.ParameterMismatch,
+            _perturbations.NoPerturbation,
+            _payload.PayloadPerturbation,
+        ),
+        "speed_field": (_control.ProportionalField, _control.SecondOrderField),
+        "optimizer": (torch.optim.Adam, torch.optim.AdamW, torch.optim.SGD, torch.optim.RMSprop),
+    }
+    for kind, members in builtin.items():
+        by_name = {cls.__name__: cls for cls in members}
+        for cls in members:
+            register(kind, cls)
+        for name in V1_TARGETS[kind]:
+            cls = by_name[name.rsplit(".", 1)[1]]
+            if lookup(kind, name) is None:  # the class moved away from the module the v1 name gives
+                register(kind, cls, name)
+
+
+_register_builtin()
+
+__all__ = ["KINDS", "V1_TARGETS", "canonical_name", "classes", "lookup", "names", "register", "unregister"]
