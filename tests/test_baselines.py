@@ -7,7 +7,6 @@ import torch
 from conftest import assert_no_nan, compose_cfg, load_metrics
 from torch import Tensor
 
-from sdsnet.analysis.gain import MatrixInverse
 from sdsnet.control.baselines import (
     DisturbanceObserver,
     FeedbackErrorLearning,
@@ -18,6 +17,7 @@ from sdsnet.control.baselines import (
 from sdsnet.control.controllers import SDSController
 from sdsnet.control.speed_field import ProportionalField
 from sdsnet.models.base import LearnedInverse
+from sdsnet.models.matrix import MatrixInverse
 from sdsnet.plants.linear import LinearPlant
 from sdsnet.run import train
 from sdsnet.sim.rollout import Protocol, rollout

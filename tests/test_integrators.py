@@ -7,8 +7,8 @@ import math
 import pytest
 import torch
 
+from sdsnet.integrators import INTEGRATORS, get_integrator, integrate, substeps
 from sdsnet.plants import LinearPlant
-from sdsnet.sim import INTEGRATORS, get_integrator, integrate, substeps
 
 F64 = torch.float64
 T_END = 1.0

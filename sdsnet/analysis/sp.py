@@ -17,6 +17,7 @@ from torch import Tensor
 
 from sdsnet.models.base import InverseModel
 from sdsnet.plants.base import ControlAffinePlant
+from sdsnet.plants.mechanical import MechanicalPlant
 
 
 def inverse_jacobian(model: InverseModel, q: Tensor, qdot: Tensor) -> Tensor:
@@ -69,12 +70,11 @@ def sp_lambda_min(model: InverseModel, plant: ControlAffinePlant, q: Tensor, qdo
 
 # --------------------------------------------------------------------------------------------- reports
 def free_index(plant: ControlAffinePlant, q: Tensor) -> tuple[int, ...]:
-    """The state rows that the input can move: ``plant.free_index`` if the plant declares it (a
-    mechanical plant in phase space: the acceleration block), else the rows of ``A(q)`` that are not
-    zero at every sample. ``D`` is analysed on this block (on the rest it is identically zero)."""
-    declared = getattr(plant, "free_index", None)
-    if declared is not None:
-        return tuple(int(i) for i in declared)
+    """The state rows that the input can move: ``plant.free_index`` for a ``MechanicalPlant`` (in
+    phase space: the acceleration block), else the rows of ``A(q)`` that are not zero at every
+    sample. ``D`` is analysed on this block (on the rest it is identically zero)."""
+    if isinstance(plant, MechanicalPlant):
+        return tuple(int(i) for i in plant.free_index)
     a = plant.A(q).expand(q.shape[0], -1, -1)
     nonzero = (a.abs().amax(dim=(0, 2)) > 0).nonzero().reshape(-1)
     return tuple(int(i) for i in nonzero)
@@ -142,11 +142,11 @@ def sp_report(
     model: InverseModel, plant: ControlAffinePlant, q: Tensor, qdot: Tensor | None = None, chunk: int = 4096
 ) -> SPReport:
     """``λ_min`` of the symmetrised perturbation at every state of ``q: (N, n)`` in the Euclidean
-    metric and, for a mechanical plant (a declared ``free_index`` of size m), in the model-inertia
+    metric and, for a ``MechanicalPlant`` whose ``free_index`` has size m, in the model-inertia
     metric. ``qdot`` (default 0) is where the model's ``P = ∂p/∂q̇`` is taken (irrelevant for a model
     affine in q̇). The true plant's parameters must be shared or have one value per state."""
     qdot = torch.zeros_like(q) if qdot is None else qdot
-    weighted = getattr(plant, "free_index", None) is not None and len(plant.free_index) == plant.m
+    weighted = isinstance(plant, MechanicalPlant) and len(plant.free_index) == plant.m
     lam_e, lam_w, spd, index = [], [], [], ()
     step = chunk if plant.batch_size is None else q.shape[0]  # per-state parameters: one pass
     for s in range(0, q.shape[0], step):

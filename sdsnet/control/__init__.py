@@ -2,6 +2,7 @@
 
 from sdsnet.control.baselines import DisturbanceObserver, FeedbackErrorLearning, PIController, TimeDelayControl
 from sdsnet.control.controllers import Controller, SDSController, StaticController
+from sdsnet.control.noisy import NoisySDS
 from sdsnet.control.second_order import SecondOrderField
 from sdsnet.control.speed_field import ProportionalField, SpeedField
 
@@ -9,6 +10,7 @@ __all__ = [
     "Controller",
     "SDSController",
     "StaticController",
+    "NoisySDS",
     "SpeedField",
     "ProportionalField",
     "SecondOrderField",

@@ -199,11 +199,7 @@ class FeedbackErrorLearning(Controller):
         u_low: Tensor | Sequence[float] | None = None,
         u_high: Tensor | Sequence[float] | None = None,
         clip: bool = False,
-        **ignored: object,
     ) -> None:
-        unknown = sorted(set(ignored) - {"gain", "velocity", "anti_windup"})
-        if unknown:
-            raise ValueError(f"controller: unknown key(s) {unknown} for FeedbackErrorLearning")
         if not control_dt > 0:
             raise ValueError(f"sim.control_dt={control_dt} must be > 0")
         k = torch.as_tensor(feedback_gain, dtype=torch.float64)

@@ -56,6 +56,10 @@ class SDSController(Controller):
     ``anti_windup=True`` adds conditional integration (a component of w stops integrating while
     its output is saturated and the update would push it further out). Stability of the discrete
     loop needs ``Λ·Δt_c`` below about 1 (SPEC §2.2).
+
+    ``act`` is a template: a subclass changes the compensation term, the increment of w over one
+    control interval, by overriding ``compensation`` (and ``integrating``, whether w integrates at
+    all), and keeps the rest of the update (velocity estimate, anti-windup, frozen elements, output).
     """
 
     def __init__(
@@ -116,17 +120,29 @@ class SDSController(Controller):
             u = torch.minimum(u, self.u_high)
         return u
 
+    @property
+    def integrating(self) -> bool:
+        """Whether w integrates at all: some Λ > 0 (with Λ = 0 everywhere SDS is the static controller)."""
+        return bool((self.gain > 0).any())
+
+    def compensation(self, q: Tensor, u_ff: Tensor, qdot_hat: Tensor) -> Tensor:
+        """The increment of w over one control interval, ``Δt_c Λ (u_ff − p(q, q̂̇))``: ``(B, m)``.
+
+        ``q, qdot_hat: (B, n)`` the measured state and velocity estimate, ``u_ff: (B, m)`` the static term.
+        """
+        gain = self.gain.reshape(-1, 1) if self.gain.dim() == 1 else self.gain
+        return self.control_dt * gain * (u_ff - self.model(q, qdot_hat))
+
     def act(self, q: Tensor, q_star: Tensor, qdot: Tensor | None = None, active: Tensor | None = None) -> Tensor:
         if self.w is None:
-            raise RuntimeError("SDSController.act called before reset(q0)")
+            raise RuntimeError(f"{type(self).__name__}.act called before reset(q0)")
         v_des = self.speed_field(q, q_star)
         u_ff = self.model(q, v_des)
-        if self.q_prev is not None and bool((self.gain > 0).any()):
+        if self.q_prev is not None and self.integrating:
             qdot_hat = (q - self.q_prev) / self.control_dt if self.velocity == "backward" else qdot
             if qdot_hat is None:
                 raise ValueError("controller.velocity='exact' needs the measured velocity from the rollout")
-            gain = self.gain.reshape(-1, 1) if self.gain.dim() == 1 else self.gain
-            dw = self.control_dt * gain * (u_ff - self.model(q, qdot_hat))
+            dw = self.compensation(q, u_ff, qdot_hat)
             if self.anti_windup:
                 raw = u_ff + self.w
                 high = self.u_high if self.u_high is not None else torch.full_like(raw[0], torch.inf)

@@ -1,9 +1,11 @@
-"""Inverse-dynamics models ``p(q, q̇) -> u``: the analytic inverse and the networks learnt online."""
+"""Inverse-dynamics models ``p(q, q̇) -> u``: the analytic inverses and the networks learnt online."""
 
 from sdsnet.models.analytic import AnalyticInverse
 from sdsnet.models.base import InverseModel, LearnedInverse, MixedInverse
 from sdsnet.models.cmac import CMACInverse
+from sdsnet.models.informed import InformedInverse
 from sdsnet.models.llm import LLMInverse
+from sdsnet.models.matrix import MatrixInverse
 from sdsnet.models.mlp import MLPInverse
 from sdsnet.models.pda import PDAMap
 from sdsnet.models.rbf import RBFInverse
@@ -13,6 +15,8 @@ __all__ = [
     "LearnedInverse",
     "MixedInverse",
     "AnalyticInverse",
+    "InformedInverse",
+    "MatrixInverse",
     "RBFInverse",
     "CMACInverse",
     "LLMInverse",

@@ -6,6 +6,8 @@ from collections.abc import Mapping
 
 import torch
 
+from sdsnet.models.analytic import AnalyticInverse
+from sdsnet.models.base import InverseModel
 from sdsnet.plants.base import ControlAffinePlant, ParamValue
 
 
@@ -15,7 +17,9 @@ class Perturbation:
     Contract: ``model_plant(nominal)`` returns the plant the analytic model is built from (its
     belief); ``plant_params(nominal)`` returns the parameter values of the *true* plant for the
     episodes marked ``perturbed`` (a dict, merged over the nominal values). ``validate(nominal)``
-    raises ``ValueError`` naming the key for anything the plant does not have.
+    raises ``ValueError`` naming the key for anything the plant does not have. ``schedule`` gives the
+    events during an episode (a rollout hook, or ``None``) and ``reference_model`` the model that
+    knows the true plant at every instant under those events (the "exact model" of a case).
     The base class is the identity (no perturbation).
     """
 
@@ -41,25 +45,22 @@ class Perturbation:
         """A ``plant_schedule(t)`` for ``rollout`` (events during the episode), or ``None``."""
         return None
 
+    def reference_model(self, plant: ControlAffinePlant, schedule: object | None, batch: int) -> InverseModel:
+        """The model that knows the true plant at every instant, for ``batch`` episodes.
+
+        ``plant`` is the true plant (parameters shared or one per episode), ``schedule`` what
+        ``self.schedule`` returned for these episodes (the events the model must follow). Default:
+        ``AnalyticInverse(plant)`` (the true plant does not change during an episode); a perturbation
+        with events returns a model that follows them.
+        """
+        return AnalyticInverse(plant)
+
 
 class NoPerturbation(Perturbation):
-    """Model and plant are the same.
+    """Model and plant are the same. Takes no arguments: any key is a ``TypeError`` naming it."""
 
-    Accepts the keys of ``ParameterMismatch`` and ``PayloadPerturbation`` so that
-    ``perturbation=none`` can be combined with an experiment that configures one
-    (``experiment=fig3 perturbation=none`` runs Fig. 3 with an exact model); the values are
-    ignored, and ``describe`` says so.
-    """
-
-    def __init__(self, **ignored: object) -> None:
-        allowed = {"model_params", "model_scale", "plant_params", "plant_scale", "mass", "grasp_s", "release_s"}
-        unknown = sorted(set(ignored) - allowed)
-        if unknown:
-            raise ValueError(f"perturbation: unknown key(s) {unknown} for none; allowed: {sorted(allowed)}")
-        self.ignored = {k: v for k, v in ignored.items() if v is not None and v != {}}
-
-    def describe(self) -> str:
-        return "none" + (f" (ignoring {sorted(self.ignored)})" if self.ignored else "")
+    def __init__(self) -> None:
+        pass
 
 
 class ParameterMismatch(Perturbation):

@@ -8,8 +8,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from sdsnet.models.analytic import AnalyticInverse
-from sdsnet.models.base import InverseModel
+from sdsnet.models.informed import InformedInverse
 from sdsnet.perturbations.mismatch import Perturbation
 from sdsnet.plants.base import ControlAffinePlant
 
@@ -123,30 +122,6 @@ class PayloadSchedule:
         return {"payload": self.payload.to(self.device, self.dtype)}
 
 
-class InformedInverse(InverseModel):
-    """The analytic inverse of ``plant`` whose payload follows ``schedule`` in the elements where
-    ``knows`` is true (the "exact-model" reference that knows the payload at every instant) and stays
-    at the plant's own value elsewhere (the model that is never told).
-
-    ``rollout`` calls the schedule before the controller at every control instant, so the model
-    sees the payload of the current instant.
-    """
-
-    def __init__(self, plant: ControlAffinePlant, schedule: PayloadSchedule, knows: Tensor) -> None:
-        super().__init__()
-        batch = knows.shape[0]
-        self.inner = AnalyticInverse(plant.with_params(payload=plant.params["payload"].expand(batch).clone()))
-        self.n, self.m = self.inner.n, self.inner.m
-        self.schedule = schedule
-        self.register_buffer("knows", knows.to(torch.bool), persistent=False)
-        self.register_buffer("base", self.inner.payload.clone(), persistent=False)
-
-    def forward(self, q: Tensor, qdot: Tensor) -> Tensor:
-        current = self.schedule.payload.to(self.base.device, self.base.dtype)
-        self.inner.payload = torch.where(self.knows, current, self.base)
-        return self.inner(q, qdot)
-
-
 class PayloadPerturbation(Perturbation):
     """``perturbation=payload``: a payload grasped and released during the episode, unknown to the model.
 
@@ -182,6 +157,10 @@ class PayloadPerturbation(Perturbation):
             key="perturbation",
         )
         return PayloadSchedule(events, plant, mask.shape[0])
+
+    def reference_model(self, plant: ControlAffinePlant, schedule: PayloadSchedule, batch: int) -> InformedInverse:
+        """The analytic inverse of ``plant`` whose payload follows ``schedule`` in every element."""
+        return InformedInverse(plant, schedule, torch.ones(batch, dtype=torch.bool, device=plant.device))
 
     def describe(self) -> str:
         return self.events.describe()

@@ -8,12 +8,13 @@ from collections.abc import Mapping, Sequence
 import torch
 from torch import Tensor
 
-from sdsnet.plants.base import ControlAffinePlant, ParamValue
+from sdsnet.plants.base import ParamValue
+from sdsnet.plants.mechanical import MechanicalPlant
 
 _POSITIVE = (0.0, math.inf)
 
 
-class TwoLinkArm(ControlAffinePlant):
+class TwoLinkArm(MechanicalPlant):
     """Two-link planar arm, a second-order plant written in phase space ``x = (q, q̇)``::
 
         M(q) q̈ + C(q, q̇) q̇ + g(q) + friction · q̇ = τ
@@ -33,7 +34,8 @@ class TwoLinkArm(ControlAffinePlant):
 
     Only the acceleration rows of ``A`` are non-zero, so a speed field must be *consistent*
     (its position block equal to q̇, SPEC §2.3) and the inverse dynamics uses only the acceleration
-    part of a given ``ẋ``: ``p(x, ẋ) = M(q) a + h(q, q̇)`` with ``a = ẋ[2:]`` (``free_index``).
+    part of a given ``ẋ``: ``p(x, ẋ) = M(q) a + h(q, q̇)`` with ``a = ẋ[2:]`` (``free_index = (2, 3)``,
+    the velocity block of a ``MechanicalPlant``).
 
     The domain ``|q_i| < max_angle`` (rad), ``|q̇_i| < max_speed`` (rad/s) is not a joint limit but a
     divergence detector (default 10 rad and 100 rad/s).
@@ -57,8 +59,6 @@ class TwoLinkArm(ControlAffinePlant):
     param_ranges = {"m1": _POSITIVE, "m2": _POSITIVE, "l1": _POSITIVE, "l2": _POSITIVE}
     #: parameters that may be zero but not negative (checked as the closed range [0, inf))
     nonnegative = ("lc1", "lc2", "I1", "I2", "friction", "payload", "g")
-    #: the rows of ``A`` that are not identically zero: the acceleration block (used by the SP analysis)
-    free_index = (2, 3)
 
     def __init__(
         self,

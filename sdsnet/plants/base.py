@@ -9,6 +9,8 @@ from typing import ClassVar
 import torch
 from torch import Tensor
 
+from sdsnet.integrators import get_integrator
+
 ParamValue = float | Sequence[float] | Tensor
 
 
@@ -48,7 +50,7 @@ class ControlAffinePlant(ABC):
         dtype: torch.dtype | str = torch.float64,
         device: torch.device | str = "cpu",
     ) -> None:
-        self.dtype = _as_dtype(dtype)
+        self.dtype = as_dtype(dtype)
         self.device = torch.device(device)
         params = dict(params or {})
         unknown = sorted(set(params) - set(self.defaults))
@@ -165,7 +167,7 @@ class ControlAffinePlant(ABC):
     ) -> ControlAffinePlant:
         """A copy on another device / dtype."""
         plant = self.with_params()
-        plant.dtype = _as_dtype(dtype) if dtype is not None else self.dtype
+        plant.dtype = as_dtype(dtype) if dtype is not None else self.dtype
         plant.device = torch.device(device) if device is not None else self.device
         plant.params = {k: v.to(plant.device, plant.dtype) for k, v in self.params.items()}
         plant.u_low = self.u_low.to(plant.device, plant.dtype)
@@ -193,8 +195,6 @@ class ControlAffinePlant(ABC):
         The generic version loops the integrator over ``f``; a plant may override it with a fused
         version of the same arithmetic (it must agree with the generic one to rounding).
         """
-        from sdsnet.sim.integrators import get_integrator  # plants <- sim would be a cycle at import
-
         step = get_integrator(method)
         for _ in range(steps):
             q = step(self.f, q, u, dt)
@@ -253,7 +253,9 @@ class ControlAffinePlant(ABC):
         return f"{type(self).__name__}({shown})"
 
 
-def _as_dtype(dtype: torch.dtype | str) -> torch.dtype:
+def as_dtype(dtype: torch.dtype | str) -> torch.dtype:
+    """``dtype`` as a floating ``torch.dtype``: a dtype is returned as is, a name (``float64``, ``float32``,
+    ``double``, ``float``) is looked up; ``ValueError`` naming the allowed names otherwise."""
     if isinstance(dtype, torch.dtype):
         return dtype
     allowed = {"float64": torch.float64, "float32": torch.float32, "double": torch.float64, "float": torch.float32}

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from torch import Tensor  # noqa: E402
 
+from sdsnet.models.base import InverseModel  # noqa: E402
+from sdsnet.models.pda import PDAMap  # noqa: E402
 from sdsnet.sim.rollout import RolloutResult  # noqa: E402
 
 
@@ -51,5 +56,28 @@ def tracking_figure(
         ax_u.legend(loc="best", fontsize=8)
     if title:
         fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def network_figure(network: InverseModel, state_names: Sequence[str] = ("q1", "q2")) -> Figure | None:
+    """A picture of what ``network`` learnt, or ``None`` for a network that has none.
+
+    A ``PDAMap``: its GDL nodes (coloured by ``log(1 + samples)``) and geometrical connections over
+    the first two state coordinates.
+    """
+    if not isinstance(network, PDAMap):
+        return None
+    w = network.nodes_q().detach().cpu().numpy()
+    count = network.node_count.detach().cpu().numpy()
+    fig, ax = plt.subplots(figsize=(5.5, 5))
+    i, j = np.nonzero(np.triu(network.adjacency.detach().cpu().numpy()))
+    for a, b in zip(i, j):
+        ax.plot(w[[a, b], 0], w[[a, b], 1 if network.n > 1 else 0], color="0.7", lw=0.7)
+    sc = ax.scatter(w[:, 0], w[:, 1 if network.n > 1 else 0], c=np.log1p(count), s=14, cmap="viridis", zorder=3)
+    fig.colorbar(sc, ax=ax, label="log(1 + samples)")
+    ax.set_xlabel(state_names[0])
+    ax.set_ylabel(state_names[1] if len(state_names) > 1 else "")
+    ax.set_title(f"PDA map: {network.num_nodes} GDL nodes, {network.num_edges()} GCs")
     fig.tight_layout()
     return fig

@@ -13,13 +13,13 @@ from torch import Tensor
 from sdsnet.sim.rollout import RolloutResult
 
 
-def _clean(value: float) -> float | None:
+def clean_float(value: float) -> float | None:
     """JSON-safe float: NaN/inf (not settled, diverged) become ``None``."""
     return None if not math.isfinite(value) else round(float(value), 6)
 
 
 def _nested(t: Tensor) -> list:
-    return [_nested(x) for x in t] if t.dim() > 0 else _clean(float(t))
+    return [_nested(x) for x in t] if t.dim() > 0 else clean_float(float(t))
 
 
 def case_metrics(result: RolloutResult, names: list[str]) -> dict[str, dict]:
@@ -36,7 +36,7 @@ def case_metrics(result: RolloutResult, names: list[str]) -> dict[str, dict]:
             "settle_time_s": _nested(result.settle_time_s[:, i]),
             "rms_error_pct": _nested(result.rms_error_pct[i]),
             "diverged": int(result.diverged[i]),
-            "diverged_at_s": _clean(float(result.diverged_at_s[i])),
+            "diverged_at_s": clean_float(float(result.diverged_at_s[i])),
         }
     return out
 

@@ -1,8 +1,5 @@
-"""Integrators, the batched closed-loop rollout and its metrics."""
+"""The batched closed-loop rollout and its metrics (the integrators are the leaf module ``sdsnet.integrators``)."""
 
-from sdsnet.sim.integrators import INTEGRATORS, euler_step, get_integrator, integrate, rk4_step, substeps
+from sdsnet.sim.rollout import Protocol, RolloutResult, rollout
 
-__all__ = ["INTEGRATORS", "euler_step", "rk4_step", "get_integrator", "integrate", "substeps"]
-from sdsnet.sim.rollout import Protocol, RolloutResult, rollout  # noqa: E402
-
-__all__ += ["Protocol", "RolloutResult", "rollout"]
+__all__ = ["Protocol", "RolloutResult", "rollout"]

@@ -11,8 +11,8 @@ import torch
 from torch import Tensor
 
 from sdsnet.control.controllers import Controller
+from sdsnet.integrators import get_integrator, substeps
 from sdsnet.plants.base import ControlAffinePlant
-from sdsnet.sim.integrators import get_integrator, substeps
 
 
 @dataclass

@@ -3,7 +3,8 @@ inputs is compensated; noise injected where w is integrated can destabilise.
 
 ``NoisySDS`` is the SDS controller with two injection points for the same kind of bounded noise
 (i.i.d. uniform in ``[−a, a]`` per component and control instant, drawn from an explicit generator,
-one amplitude per batch element):
+one amplitude per batch element). It runs ``SDSController``'s update on the noisy measurement and
+overrides only its compensation term (the increment of w):
 
 * ``input_noise`` (state units): the controller measures ``q + n_k`` — both copies of the inverse
   model and the backward-difference velocity see it;
@@ -71,7 +72,14 @@ class NoisySDS(SDSController):
         u = torch.rand(shape, generator=self.generator, dtype=torch.float64)
         return (2.0 * u - 1.0).to(like.device, like.dtype)
 
+    @property
+    def integrating(self) -> bool:
+        """w integrates where some Λ > 0 or where noise enters the integrator."""
+        return super().integrating or bool((self.integrator_noise > 0).any())
+
     def act(self, q: Tensor, q_star: Tensor, qdot: Tensor | None = None, active: Tensor | None = None) -> Tensor:
+        """SDS's update on the measured state ``q + n_k`` (both copies of the model and the velocity
+        estimate see it), with the integrator noise added in ``compensation``."""
         if self.w is None:
             raise RuntimeError("NoisySDS.act called before reset(q0)")
         if self._k % self.hold_steps == 0 or self._n_q is None:
@@ -79,21 +87,14 @@ class NoisySDS(SDSController):
             self._n_w = self._uniform((q.shape[0], self.model.m), q)
         self._k += 1
         measured = q + self.input_noise.to(q).reshape(-1, 1) * self._n_q  # noise at the controller inputs
-        v_des = self.speed_field(measured, q_star)
-        u_ff = self.model(measured, v_des)
-        if self.q_prev is not None:
-            qdot_hat = (measured - self.q_prev) / self.control_dt if self.velocity == "backward" else qdot
-            if qdot_hat is None:
-                raise ValueError("controller.velocity='exact' needs the measured velocity from the rollout")
-            gain = self.gain.reshape(-1, 1) if self.gain.dim() == 1 else self.gain
-            integrand = gain * (u_ff - self.model(measured, qdot_hat))
-            integrand = integrand + self.integrator_noise.to(q).reshape(-1, 1) * self._n_w  # noise where w integrates
-            w_new = self.w + self.control_dt * integrand
-            self.w = w_new if active is None else torch.where(active.unsqueeze(-1), w_new, self.w)
-        u = self._saturate(u_ff + self.w)
-        self.q_prev = measured
-        self.u_prev = u
-        return u
+        return super().act(measured, q_star, qdot=qdot, active=active)
+
+    def compensation(self, q: Tensor, u_ff: Tensor, qdot_hat: Tensor) -> Tensor:
+        """``Δt_c (Λ (u_ff − p(q, q̂̇)) + ν_k)``: SDS's increment with the noise ``ν_k`` where w integrates."""
+        gain = self.gain.reshape(-1, 1) if self.gain.dim() == 1 else self.gain
+        integrand = gain * (u_ff - self.model(q, qdot_hat))
+        integrand = integrand + self.integrator_noise.to(q).reshape(-1, 1) * self._n_w  # noise where w integrates
+        return self.control_dt * integrand
 
 
 def _amplitude(value: float | Sequence[float], key: str) -> Tensor:

@@ -1,4 +1,8 @@
-"""Fixed-step integrators for ``q̇ = f(q, u)`` under a zero-order-hold control."""
+"""Fixed-step integrators for ``q̇ = f(q, u)`` under a zero-order-hold control.
+
+A leaf module (it imports nothing from sdsnet): plants use it for their generic ``advance``, the
+rollout for its step function.
+"""
 
 from __future__ import annotations
 

@@ -1,0 +1,115 @@
+"""Hebbian learning of the PDA map's control connections (CL) and node correlations (SPEC §3.6).
+
+Each action–response pair ``(q, q̇, u)`` goes to its winner node ``i``: running means of ``u`` and
+``q̇`` there, and the correlations of ``[q̇, 1]`` with itself and with ``u`` (the sufficient
+statistics of the node's local affine inverse). The interneuron of the edge ``i→j`` whose direction
+best matches ``q̇`` (positive cosine) learns too: running means of ``κ u`` into ``W_ij`` and of
+``κ q̇`` into ``Ξ_ij``, with ``κ = 1`` or, with ``kappa``, the factor that makes ``W_ij`` the action
+that moves the plant along the whole edge in ``edge_time`` seconds.
+
+All running means use ``η = 1/n`` (the exact mean of what was associated), batched and in place.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+
+class Connections(NamedTuple):
+    """Running means of actions and responses with their counts: per edge ``action (N, N, m)``,
+    ``response (N, N, n)``, ``count (N, N)`` (the CL, ``W``, ``Ξ``, ``n_ij``), or per node ``(N, m)``,
+    ``(N, n)``, ``(N,)``."""
+
+    action: Tensor
+    response: Tensor
+    count: Tensor
+
+
+def running_mean(mean_u: Tensor, mean_xi: Tensor, count: Tensor, index: Tensor, u: Tensor, xi: Tensor) -> None:
+    """In place: running means with ``η = 1/n`` of ``u`` and ``xi`` into rows ``index`` (batched, exact)."""
+    rows = mean_u.shape[0]
+    add = torch.bincount(index, minlength=rows)
+    sum_u = torch.zeros_like(mean_u).index_add_(0, index, u)
+    sum_xi = torch.zeros_like(mean_xi).index_add_(0, index, xi)
+    hit = add > 0
+    total = (count + add).to(mean_u.dtype).clamp(min=1.0).unsqueeze(-1)
+    addf = add.to(mean_u.dtype).unsqueeze(-1)
+    new_u = mean_u + (sum_u - addf * mean_u) / total
+    new_xi = mean_xi + (sum_xi - addf * mean_xi) / total
+    mean_u.copy_(torch.where(hit.unsqueeze(-1), new_u, mean_u))
+    mean_xi.copy_(torch.where(hit.unsqueeze(-1), new_xi, mean_xi))
+    count.add_(add)
+
+
+def associate_nodes(nodes: Connections, corr: Tensor, cross: Tensor, i: Tensor, qdot: Tensor, u: Tensor) -> None:
+    """In place: the pairs ``(q̇, u)`` (``(B, n)``, ``(B, m)``) into their winners ``i: (B,)``: the node
+    means and the correlations ``corr (N, n+1, n+1) = ⟨φ φᵀ⟩``, ``cross (N, n+1, m) = ⟨φ uᵀ⟩``, ``φ = [q̇, 1]``."""
+    big_n = nodes.count.shape[0]
+    phi = torch.cat((qdot, torch.ones_like(qdot[:, :1])), dim=-1)
+    running_mean(
+        corr.view(big_n, -1),
+        cross.view(big_n, -1),
+        nodes.count.clone(),
+        i,
+        (phi.unsqueeze(-1) * phi.unsqueeze(-2)).flatten(1),
+        (phi.unsqueeze(-1) * u.unsqueeze(-2)).flatten(1),
+    )
+    running_mean(nodes.action, nodes.response, nodes.count, i, u, qdot)
+
+
+def associate_edges(
+    edges: Connections,
+    nodes_q: Tensor,
+    adjacency: Tensor,
+    i: Tensor,
+    qdot: Tensor,
+    u: Tensor,
+    kappa: bool = False,
+    edge_time: float = 0.05,
+) -> Tensor:
+    """In place: each pair into the interneuron ``i→j`` of its winner's GC best aligned with ``q̇``.
+
+    ``nodes_q (N, n)`` the prototypes in ``q`` units, ``adjacency (N, N)`` the GCs, ``i: (B,)`` the
+    winners, ``qdot: (B, n)``, ``u: (B, m)``. Returns ``(B,)`` bool: the pairs that found an edge
+    (cosine > 0).
+    """
+    big_n, n = nodes_q.shape
+    m = u.shape[-1]
+    dtype = nodes_q.dtype
+    sq = (nodes_q * nodes_q).sum(-1)
+    gram = nodes_q @ nodes_q.T
+    edge_len = (sq.unsqueeze(0) + sq.unsqueeze(1) - 2.0 * gram).clamp(min=0.0).sqrt()  # (N, N)
+    # ⟨q̇, w_j − w_i⟩ for every j: (B, N)
+    dot = qdot @ nodes_q.T - (qdot * nodes_q[i]).sum(-1, keepdim=True)
+    speed = qdot.norm(dim=-1, keepdim=True)
+    cos = dot / (edge_len[i] * speed).clamp(min=torch.finfo(dtype).tiny)
+    cos = torch.where(adjacency[i], cos, torch.full_like(cos, -float("inf")))
+    best, j = cos.max(dim=-1)
+    ok = best > 0
+    if not bool(ok.any()):
+        return ok
+    i, j, qdot, u = i[ok], j[ok], qdot[ok], u[ok]
+    if kappa:
+        k = dot[ok].gather(1, j.unsqueeze(-1)) / (edge_time * speed[ok] ** 2)
+        u, qdot = k * u, k * qdot
+    running_mean(
+        edges.action.view(big_n * big_n, m),
+        edges.response.view(big_n * big_n, n),
+        edges.count.view(big_n * big_n),
+        i * big_n + j,
+        u,
+        qdot,
+    )
+    return ok
+
+
+def forget_dead_edges(edges: Connections, adjacency: Tensor) -> None:
+    """In place: the control connections of edges that no longer exist are cleared."""
+    dead = ~adjacency & (edges.count > 0)
+    if bool(dead.any()):
+        edges.count.masked_fill_(dead, 0)
+        edges.action.masked_fill_(dead.unsqueeze(-1), 0.0)
+        edges.response.masked_fill_(dead.unsqueeze(-1), 0.0)

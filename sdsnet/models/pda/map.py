@@ -1,0 +1,389 @@
+"""``PDAMap``: the PDA map as one ``LearnedInverse`` module, wiring its layers (SPEC §3).
+
+The module holds the state (buffers) and validates the hyper-parameters; the algorithms live in
+the sibling modules: ``gdl`` (the nodes), ``graph`` (the geometrical connections), ``hebbian``
+(the control connections), ``readout`` (the local affine inverse) and ``planner`` (the diffusion
+field and the planner's action).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+
+from sdsnet.models.base import LearnedInverse
+from sdsnet.models.pda import gdl, graph, hebbian, planner, readout
+from sdsnet.models.pda.gdl import GDL_KINDS, GNGSettings, NeuralGasSchedule
+from sdsnet.models.pda.readout import LocalFit
+
+# per-node buffers and how many leading dimensions index nodes (resized when a GNG grows or shrinks)
+_PER_NODE = ("prototypes", "error", "node_action", "node_response", "node_count", "node_corr", "node_cross")
+_PER_EDGE = ("adjacency", "edge_age", "cc_action", "cc_response", "cc_count")
+NODE_BUFFERS = {**dict.fromkeys(_PER_NODE, 1), **dict.fromkeys(_PER_EDGE, 2)}
+
+
+class PDAMap(LearnedInverse):
+    """PDA map over an ``n``-dimensional state with ``m`` controls (SPEC §3).
+
+    Hyper-parameters (all validated, ``ValueError`` naming ``network.<key>``):
+
+    * ``units``: number of GDL nodes (neural gas), or the most a GNG grows to (default 150);
+    * ``gdl``: ``"neural_gas"`` (Martinetz et al.; ``ng_eps``, ``ng_lambda`` annealed over
+      ``anneal_steps`` samples) or ``"gng"`` (Fritzke; ``gng_*``, SPEC §4.3 defaults);
+    * ``edge_age``: ``[T_i, T_f]``, the annealed maximum age of a neural-gas edge (TRN);
+      a GNG uses ``gng_age_max``;
+    * ``kappa``: rescale each associated action by ``κ = ⟨q̇, (w_j − w_i)/edge_time⟩/‖q̇‖²`` so that
+      ``W_ij`` is the action that moves the plant along the whole edge in ``edge_time`` seconds
+      (SPEC §3.6; consistent only for drift-free plants, where the response is linear in ``u``);
+    * ``ridge``: relative ridge of the local affine fits; ``blend``: number of nearest nodes
+      whose affine read-outs are blended (1: the winner only); ``coverage_width``: σ of
+      ``coverage`` in normalised units (default: the cell size ``N^(−1/n)``).
+
+    Tensors (buffers, in the state dict): ``prototypes (N, n)`` normalised ``w_i``,
+    ``adjacency (N, N)`` bool, ``edge_age (N, N)``, ``error (N,)`` (GNG), ``cc_action (N, N, m)``
+    ``= W_ij``, ``cc_response (N, N, n) = Ξ_ij``, ``cc_count (N, N) = n_ij``, the node's own running
+    means ``node_action (N, m)``, ``node_response (N, n)``, ``node_count (N,)``, and ``gdl_steps``.
+    Directions (edges, responses, κ) are measured in ``q`` units; node competition uses the
+    normalised coordinates.
+    """
+
+    def __init__(
+        self,
+        n: int,
+        m: int,
+        region_low: list[float] | tuple[float, ...],
+        region_high: list[float] | tuple[float, ...],
+        input: str = "affine",
+        seed: int = 0,
+        units: int = 150,
+        gdl: str = "neural_gas",
+        ng_eps: Sequence[float] = (0.5, 0.005),
+        ng_lambda: Sequence[float] = (10.0, 0.01),
+        edge_age: Sequence[float] = (20.0, 200.0),
+        anneal_steps: int | None = None,
+        gng_eps_b: float = 0.2,
+        gng_eps_n: float = 0.006,
+        gng_age_max: int = 50,
+        gng_insert_every: int = 100,
+        gng_alpha: float = 0.5,
+        gng_decay: float = 0.995,
+        kappa: bool = False,
+        edge_time: float = 0.05,
+        ridge: float = 1e-6,
+        blend: int = 1,
+        coverage_width: float | None = None,
+        neighbour_weight: float = 0.0,
+        count_weighted: bool = False,
+        readout: str = "connections",
+    ) -> None:
+        super().__init__(n, m, region_low, region_high, input=input, seed=seed)
+        if input != "affine":
+            raise ValueError(f"network.input={input!r}: PDAMap's read-out is affine in q̇; allowed: ['affine']")
+        if isinstance(units, bool) or int(units) != units or units < 2:
+            raise ValueError(f"network.units={units} must be an integer >= 2")
+        if gdl not in GDL_KINDS:
+            raise ValueError(f"network.gdl={gdl!r} is not known; allowed: {list(GDL_KINDS)}")
+        self.units = int(units)
+        self.gdl = gdl
+        anneal_steps = 60000 if anneal_steps is None else anneal_steps
+        self.ng = NeuralGasSchedule.checked(ng_eps, ng_lambda, edge_age, anneal_steps)
+        self.gng = GNGSettings.checked(gng_eps_b, gng_eps_n, gng_age_max, gng_insert_every, gng_alpha, gng_decay)
+        if not isinstance(kappa, bool):
+            raise ValueError(f"network.kappa={kappa!r} must be true or false")
+        self.kappa = kappa
+        if not (math.isfinite(float(edge_time)) and edge_time > 0):
+            raise ValueError(f"network.edge_time={edge_time} must be > 0 (seconds)")
+        self.edge_time = float(edge_time)
+        if isinstance(blend, bool) or int(blend) != blend or not 1 <= blend <= self.units:
+            raise ValueError(f"network.blend={blend} must be an integer in [1, units={self.units}]")
+        self.blend = int(blend)
+        if coverage_width is not None and not (math.isfinite(float(coverage_width)) and coverage_width > 0):
+            raise ValueError(f"network.coverage_width={coverage_width} must be > 0 (normalised units) or null")
+        self.coverage_width = None if coverage_width is None else float(coverage_width)
+        self.local_fit = LocalFit.checked(readout, count_weighted, neighbour_weight, ridge)
+
+        start = self.units if gdl == "neural_gas" else 2
+        dtype = torch.float64
+        self.register_buffer("prototypes", torch.rand(start, n, generator=self.generator, dtype=dtype))
+        self.register_buffer("adjacency", torch.zeros(start, start, dtype=torch.bool))
+        self.register_buffer("edge_age", torch.zeros(start, start, dtype=torch.long))
+        self.register_buffer("error", torch.zeros(start, dtype=dtype))
+        self.register_buffer("cc_action", torch.zeros(start, start, m, dtype=dtype))
+        self.register_buffer("cc_response", torch.zeros(start, start, n, dtype=dtype))
+        self.register_buffer("cc_count", torch.zeros(start, start, dtype=torch.long))
+        self.register_buffer("node_action", torch.zeros(start, m, dtype=dtype))
+        self.register_buffer("node_response", torch.zeros(start, n, dtype=dtype))
+        self.register_buffer("node_count", torch.zeros(start, dtype=torch.long))
+        self.register_buffer("node_corr", torch.zeros(start, n + 1, n + 1, dtype=dtype))
+        self.register_buffer("node_cross", torch.zeros(start, n + 1, m, dtype=dtype))
+        self.register_buffer("gdl_steps", torch.zeros((), dtype=torch.long))
+        self._fit: tuple[Tensor, Tensor] | None = None
+
+    # ------------------------------------------------------------------ GDL: nodes and competition
+    @property
+    def num_nodes(self) -> int:
+        """Current number of GDL nodes ``N``."""
+        return int(self.prototypes.shape[0])
+
+    def num_units(self) -> int:
+        return self.num_nodes
+
+    def num_edges(self) -> int:
+        """Number of (undirected) geometrical connections."""
+        return int(self.adjacency.sum().item()) // 2
+
+    def nodes_q(self) -> Tensor:
+        """Prototypes ``w_i`` in ``q`` coordinates: ``(N, n)``."""
+        low = self.region_low.to(self.prototypes.dtype)
+        return low + self.prototypes * (self.region_high.to(self.prototypes.dtype) - low)
+
+    def _x(self, q: Tensor) -> Tensor:
+        """Normalised, clamped input (far-away states keep a well-defined nearest node)."""
+        return self.normalise_q(q.to(self.prototypes.dtype)).clamp(-10.0, 11.0)
+
+    def _sqdist(self, x: Tensor) -> Tensor:
+        """Squared distances of normalised ``x: (B, n)`` to every prototype: ``(B, N)``."""
+        return gdl.squared_distances(x, self.prototypes)
+
+    def winner(self, q: Tensor) -> Tensor:
+        """Index of the nearest node (the GDL winner) for ``q: (B, n)``: ``(B,)`` long."""
+        return self._sqdist(self._x(q)).argmin(dim=-1)
+
+    def set_graph(self, nodes_q: Tensor, adjacency: Tensor) -> None:
+        """Replace the GDL by given nodes ``(N, n)`` (``q`` units) and a symmetric ``(N, N)`` bool adjacency.
+
+        All control connections are cleared. For tests and for maps built by hand.
+        """
+        nodes_q = torch.as_tensor(nodes_q, dtype=self.prototypes.dtype, device=self.prototypes.device)
+        adjacency = torch.as_tensor(adjacency, dtype=torch.bool, device=self.prototypes.device)
+        count = nodes_q.shape[0]
+        if nodes_q.shape != (count, self.n) or adjacency.shape != (count, count) or count < 2:
+            raise ValueError(f"set_graph: need nodes (N, {self.n}) with N >= 2 and adjacency (N, N)")
+        if not torch.equal(adjacency, adjacency.T) or bool(adjacency.diagonal().any()):
+            raise ValueError("set_graph: adjacency must be symmetric with an empty diagonal")
+        self._resize(keep=torch.zeros(self.num_nodes, dtype=torch.bool, device=adjacency.device), add=count)
+        low = self.region_low.to(nodes_q.dtype)
+        self.prototypes.copy_((nodes_q - low) / (self.region_high.to(nodes_q.dtype) - low))
+        self.adjacency.copy_(adjacency)
+        self._fit = None
+
+    # ------------------------------------------------------------------ per-node buffers
+    def _resize(self, keep: Tensor | None = None, add: int = 0) -> None:
+        """Keep the nodes in bool mask ``keep`` and append ``add`` zeroed nodes, in every per-node buffer."""
+        for name, dims in NODE_BUFFERS.items():
+            setattr(self, name, graph.select_nodes(getattr(self, name), dims, keep, add))
+        self._fit = None
+
+    def _reindex(self, origin: Tensor) -> None:
+        """New per-node buffers: node ``k`` takes old node ``origin[k]``'s values (``-1``: zeros)."""
+        for name, dims in NODE_BUFFERS.items():
+            setattr(self, name, graph.reindex_nodes(getattr(self, name), dims, origin))
+        self._fit = None
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003
+        # a GNG's buffers change size: make ours the saved size first, then load as usual
+        for name in NODE_BUFFERS:
+            key = prefix + name
+            ours = self._buffers.get(name)
+            if key in state_dict and ours is not None and state_dict[key].shape != ours.shape:
+                self._buffers[name] = torch.zeros(state_dict[key].shape, dtype=ours.dtype, device=ours.device)
+        self._fit = None
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    # ------------------------------------------------------------------ learning
+    def learn(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
+        """One online step from pairs ``(q, q̇, u)``: GDL, GCs, then CCs (``q, qdot: (B, n)``, ``u: (B, m)``)."""
+        stats = self.learn_geometry(q)
+        stats.update(self._associate(q, qdot, u))
+        return stats
+
+    def learn_geometry(self, q: Tensor) -> dict[str, float]:
+        """Adapt the GDL and its edges to visited states ``q: (B, n)`` (one sample after another).
+
+        Returns ``quantisation_error`` (mean squared distance of each sample to its winner just
+        before that sample's update, in normalised units), ``units`` and ``edges``.
+        """
+        x = self._x(q).detach()
+        if x.shape[0] == 0:
+            return {"quantisation_error": 0.0, "units": float(self.num_nodes), "edges": float(self.num_edges())}
+        qerr = self._neural_gas(x) if self.gdl == "neural_gas" else self._gng(x)
+        hebbian.forget_dead_edges(self._edges(), self.adjacency)  # control connections of dead edges
+        self._fit = None
+        return {"quantisation_error": qerr, "units": float(self.num_nodes), "edges": float(self.num_edges())}
+
+    def _neural_gas(self, x: Tensor) -> float:
+        """``gdl.neural_gas`` on the CPU copies of the GDL buffers, then back."""
+        w = self.prototypes.detach().cpu().numpy().copy()
+        adj = self.adjacency.cpu().numpy().copy()
+        age = self.edge_age.cpu().numpy().copy()
+        xs = x.detach().cpu().numpy().astype(w.dtype, copy=False)
+        eps, lam, t_max = self.ng.at(int(self.gdl_steps), xs.shape[0])
+        qerr = gdl.neural_gas(w, adj, age, xs, eps, lam, t_max)
+        self.prototypes.copy_(torch.from_numpy(w))
+        self.adjacency.copy_(torch.from_numpy(adj))
+        self.edge_age.copy_(torch.from_numpy(age))
+        self.gdl_steps += xs.shape[0]
+        return qerr
+
+    def _gng(self, x: Tensor) -> float:
+        """``gdl.growing_neural_gas``; the per-node buffers follow (control data of surviving nodes is kept)."""
+        w = self.prototypes.detach().cpu().numpy().copy()
+        adj = self.adjacency.cpu().numpy().copy()
+        age = self.edge_age.cpu().numpy().copy()
+        err = self.error.detach().cpu().numpy().copy()
+        xs = x.detach().cpu().numpy().astype(w.dtype, copy=False)
+        w, adj, age, err, origin, steps, qerr = gdl.growing_neural_gas(
+            w, adj, age, err, xs, int(self.gdl_steps), self.units, self.gng
+        )
+        self._reindex(torch.from_numpy(origin).to(self.prototypes.device))
+        dev = self.prototypes.device
+        self.prototypes.copy_(torch.from_numpy(w).to(dev))
+        self.adjacency.copy_(torch.from_numpy(adj).to(dev))
+        self.edge_age.copy_(torch.from_numpy(age).to(dev))
+        self.error.copy_(torch.from_numpy(err).to(dev))
+        self.gdl_steps.fill_(steps)
+        return qerr
+
+    def learn_controls(self, q_from: Tensor, q_to: Tensor, u: Tensor, tau: float) -> dict[str, float]:
+        """Motor babbling: ``u: (B, m)`` held for ``tau`` s moved the plant from ``q_from`` to ``q_to`` (``(B, n)``).
+
+        The response ``(q_to − q_from)/tau`` is associated with ``u`` on the winner of ``q_from``.
+        """
+        if not tau > 0:
+            raise ValueError(f"learn_controls: tau={tau} must be > 0")
+        return self._associate(q_from, (q_to - q_from) / tau, u)
+
+    def _edges(self) -> hebbian.Connections:
+        return hebbian.Connections(self.cc_action, self.cc_response, self.cc_count)
+
+    def _nodes(self) -> hebbian.Connections:
+        return hebbian.Connections(self.node_action, self.node_response, self.node_count)
+
+    def _associate(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
+        """Hebbian association of actions with responses on the nodes and interneurons (``hebbian``)."""
+        dtype = self.prototypes.dtype
+        q, qdot, u = q.to(dtype), qdot.to(dtype), u.to(dtype)
+        if q.shape[0] == 0:
+            return {"associated": 0.0}
+        i = self.winner(q)
+        hebbian.associate_nodes(self._nodes(), self.node_corr, self.node_cross, i, qdot, u)
+        ok = hebbian.associate_edges(
+            self._edges(), self.nodes_q(), self.adjacency, i, qdot, u, kappa=self.kappa, edge_time=self.edge_time
+        )
+        self._fit = None
+        return {"associated": float(ok.to(dtype).mean())}
+
+    # ------------------------------------------------------------------ read-out 1: local affine inverse
+    def _fitted(self) -> tuple[Tensor, Tensor]:
+        """``P (N, m, n)`` and ``s (N, m)`` of the local inverses ``u = P_i q̇ + s_i`` (cached until learning)."""
+        p0 = self.prototypes
+        if self._fit is not None and self._fit[0].dtype == p0.dtype and self._fit[0].device == p0.device:
+            return self._fit
+        self._fit = readout.local_inverses(
+            self._edges(), self._nodes(), self.node_corr, self.node_cross, self.adjacency, self.local_fit
+        )
+        return self._fit
+
+    def forward(self, q: Tensor, qdot: Tensor) -> Tensor:
+        """``u = P_i q̇ + s_i`` of the winner (or blended over the ``blend`` nearest nodes): ``(B, m)``."""
+        p_mat, s = self._fitted()
+        qdot = qdot.to(p_mat.dtype)
+        if self.blend == 1:
+            return readout.affine(p_mat, s, self.winner(q), qdot)
+        near = self._sqdist(self._x(q)).topk(self.blend, dim=-1, largest=False)
+        return readout.blended(p_mat, s, near.indices, near.values, self._width(), qdot)
+
+    def _width(self) -> float:
+        return self.coverage_width if self.coverage_width is not None else self.num_nodes ** (-1.0 / self.n)
+
+    def coverage(self, q: Tensor) -> Tensor:
+        """``exp(−d²/σ²)`` of the distance ``d`` to the winner (normalised units), 0 where it has no data."""
+        best, i = self._sqdist(self._x(q)).min(dim=-1)
+        return readout.coverage(best, self.node_count[i], self._width())
+
+    # ------------------------------------------------------------------ read-out 2: the planner
+    def conductance(self, inhibited: Tensor | None = None, blocked_nodes: Tensor | None = None) -> Tensor:
+        """``(N, N)`` bool: the GCs that carry diffusion (``g_ij = 1``): neither inhibited nor of a blocked node."""
+        return graph.conductance(self.adjacency, inhibited, blocked_nodes)
+
+    def components(self, g: Tensor) -> Tensor:
+        """Connected-component label (smallest node index) of each node of the graph ``g: (N, N)`` bool."""
+        return graph.components(g)
+
+    def diffusion_field(
+        self,
+        start: int | Tensor,
+        target: int | Tensor,
+        inhibited: Tensor | None = None,
+        blocked_nodes: Tensor | None = None,
+        method: str = "solve",
+        tol: float = 1e-12,
+        max_iter: int = 200_000,
+    ) -> Tensor:
+        """Steady-state diffusion field (SPEC §3.4): ``a_start = 1``, ``a_target = 0``, harmonic elsewhere.
+
+        ``start``/``target``: node indices (ints -> ``(N,)``; ``(P,)`` tensors -> ``(P, N)``, one plan each).
+        ``inhibited (N, N)`` bool: GCs with ``g_ij = 0``; ``blocked_nodes (N,)`` bool: nodes whose GCs all
+        have ``g = 0``. ``method``, ``tol``, ``max_iter``: see ``planner.diffusion_field``.
+        """
+        g = self.conductance(inhibited, blocked_nodes)
+        return planner.diffusion_field(g, start, target, self.prototypes.dtype, method, tol, max_iter)
+
+    def interneurons(
+        self, field: Tensor, inhibited: Tensor | None = None, blocked_nodes: Tensor | None = None
+    ) -> Tensor:
+        """INL activities ``e_ij = g_ij [a_i − a_j]₊`` for a field ``(N,)`` or ``(P, N)``: ``(..., N, N)``."""
+        return planner.interneurons(field, self.conductance(inhibited, blocked_nodes))
+
+    def plan_action(
+        self,
+        q: Tensor,
+        field: Tensor,
+        inhibited: Tensor | None = None,
+        blocked_nodes: Tensor | None = None,
+        mode: str = "action",
+    ) -> Tensor:
+        """The planner's action for states ``q: (B, n)`` under ``field`` (``(N,)`` shared or ``(B, N)``): ``(B, m)``.
+
+        ``mode="action"`` (SPEC §3.5): the interneuron-weighted control connections of the winner's
+        downhill GCs; ``mode="velocity"``: the velocity along the field through read-out 1. See
+        ``planner.plan_action``.
+        """
+        return planner.plan_action(
+            field,
+            self.winner(q),
+            self.conductance(inhibited, blocked_nodes),
+            self.cc_count,
+            self.cc_action,
+            self.nodes_q(),
+            self.edge_time,
+            lambda v: self.forward(q, v),
+            mode=mode,
+        )
+
+    # ------------------------------------------------------------------ obstacles
+    def edges_crossing(self, rects: Sequence[Sequence[float]] | Tensor) -> Tensor:
+        """``(N, N)`` bool: GCs whose segment ``w_i w_j`` (``q`` units) meets a box.
+
+        ``rects``: ``(K, 2n)`` boxes ``[lo_1, hi_1, lo_2, hi_2, ...]`` (2-D: ``[x0, x1, y0, y1]``).
+        A new obstacle is signalled by inhibiting these edges; nothing is retrained.
+        """
+        dtype, dev = self.prototypes.dtype, self.prototypes.device
+        boxes = torch.as_tensor(rects, dtype=dtype, device=dev).reshape(-1, 2 * self.n)
+        return graph.crossing_edges(self.nodes_q(), self.adjacency, boxes)
+
+    def nodes_covering(self, rects: Sequence[Sequence[float]] | Tensor, resolution: float = 0.005) -> Tensor:
+        """``(N,)`` bool: nodes "receiving obstacle input" — whose Voronoi cell meets a box (2-D boxes).
+
+        Found by sampling each box on a grid of ``resolution`` (normalised units, at most 400 points per side).
+        """
+        dtype, dev = self.prototypes.dtype, self.prototypes.device
+        boxes = torch.as_tensor(rects, dtype=dtype, device=dev).reshape(-1, 2 * self.n)
+        hit = torch.zeros(self.num_nodes, dtype=torch.bool, device=dev)
+        span = self.region_high.to(dtype) - self.region_low.to(dtype)
+        for box in boxes:
+            hit[self.winner(graph.box_points(box, span, resolution))] = True
+        return hit
