@@ -1,7 +1,7 @@
 # hydra/launcher=slurm: one SLURM job per run through submitit (hydra-submitit-launcher, the cluster
 # extra): the plugin's submitit_slurm with the keys a cluster usually needs, set on the command line:
 #   python scripts/train.py -m hydra/launcher=slurm hydra.launcher.partition=gpu hydra.launcher.gpus_per_node=1 \
-#     device=cuda seed=0,1,2 'threads=${hydra:launcher.cpus_per_task}'
+#     device=cuda threads=2 seed=0,1,2
 # An sbatch option that is not a key here goes in additional_parameters, e.g.
 #   +hydra.launcher.additional_parameters.mail-type=END
 # submitit keeps each job's sbatch script and logs in ${hydra.sweep.dir}/.submitit/<job id>/.
@@ -14,7 +14,7 @@ qos: null                # sbatch --qos
 timeout_min: 60          # sbatch --time, in minutes (a job past it is killed)
 nodes: 1                 # sbatch --nodes
 tasks_per_node: 1        # one sdsnet run per job
-cpus_per_task: 2         # sbatch --cpus-per-task; threads='${hydra:launcher.cpus_per_task}' lets torch use them
+cpus_per_task: 2         # sbatch --cpus-per-task; pass threads= the same number so that torch uses them
 gpus_per_node: 0         # sbatch --gpus-per-node; 1 with device=cuda
 mem_gb: 8                # sbatch --mem, in GB
 constraint: null         # sbatch --constraint, e.g. a GPU type
