@@ -1,4 +1,4 @@
-"""The theory as tools: sign-properness (D + Dᵀ), the gain study, the noise study and their runners."""
+"""The theory as tools: sign-properness (D + Dᵀ), the gain study, the noise study and their experiments."""
 
 from __future__ import annotations
 
@@ -9,15 +9,20 @@ import sys
 import pytest
 import torch
 from conftest import REPO, assert_no_nan, compose_cfg, load_metrics
-from omegaconf import OmegaConf
+from hydra.errors import ConfigCompositionException
 
-from sdsnet.analysis.gain import MatrixInverse, fit_loglog, gain_study, perturbation_matrix, sign_check
+from sdsnet.analysis.gain import fit_loglog, gain_study, perturbation_matrix, sign_check
 from sdsnet.analysis.sp import analysis_grid, perturbation_factor, reduced_factor, sp_report
 from sdsnet.models.analytic import AnalyticInverse
+from sdsnet.models.matrix import MatrixInverse
 from sdsnet.plants.arm import TwoLinkArm
+from sdsnet.plants.bioreactor import Bioreactor
 from sdsnet.plants.linear import LinearPlant
-from sdsnet.run import save_checkpoint, train
-from sdsnet.run.analysis import analyze
+from sdsnet.run import CheckpointError, analyze, evaluate, prepare, train
+from sdsnet.run.checkpoint import write_run_checkpoint
+from sdsnet.run.gain_study import GainStudy
+from sdsnet.run.noise_study import NoiseStudy
+from sdsnet.run.sp_arm import SpArm
 
 
 def _arm_grid(arm: TwoLinkArm) -> torch.Tensor:
@@ -96,8 +101,9 @@ def test_analysis_grid_must_fit_the_plant(low, high, points, match):
 
 def test_sp_runner_metrics_and_bad_grid(tmp_path):
     cfg = compose_cfg(["experiment=sp_arm", "experiment.grid.points=[1,73,1,1]"], tmp_path)
-    metrics = train(cfg, tmp_path)
+    metrics, _ = train(cfg, tmp_path)
     assert_no_nan(load_metrics(tmp_path / "metrics.json"))
+    assert not (tmp_path / "checkpoint.pt").exists()  # nothing is learnt: no checkpoint
     sp = metrics["sp"]
     assert sp["grasp_0.5kg"]["lambda_min_euclidean"] == pytest.approx(-0.78, abs=0.01)
     assert sp["grasp_2kg"]["lambda_min_euclidean"] == pytest.approx(-1.84, abs=0.01)
@@ -112,28 +118,41 @@ def test_sp_runner_metrics_and_bad_grid(tmp_path):
     assert not (tmp_path / "bad" / "metrics.json").exists()
 
 
-def test_sp_from_checkpoint(tmp_path):
-    # a checkpoint holding an analytic arm model that believes in a 2 kg payload: every case uses it
+def _arm_checkpoint(path, payload_kg: float = 2.0):
+    """An arm_grasp run's checkpoint holding an analytic arm model that believes in a ``payload_kg`` payload."""
     arm = TwoLinkArm()
-    model = AnalyticInverse(arm.with_params(payload=2.0))
-    saved = compose_cfg(["experiment=arm_grasp"])
-    save_checkpoint(
-        tmp_path / "checkpoint.pt",
-        {
-            "config": OmegaConf.to_container(saved, resolve=True),
-            "model_class": "sdsnet.models.analytic.AnalyticInverse",
-            "model_state": model.state_dict(),
-            "controller_state": {},
-        },
-    )
+    model = AnalyticInverse(arm.with_params(payload=payload_kg))
+    return write_run_checkpoint(path, compose_cfg(["experiment=arm_grasp"]), model, plant=arm)
+
+
+def test_sp_from_checkpoint(tmp_path):
+    # every case uses the checkpoint's model (rebuilt through the registry, its tensors loaded)
+    ckpt = _arm_checkpoint(tmp_path / "checkpoint.pt")
     cfg = compose_cfg(
-        [f"checkpoint={tmp_path / 'checkpoint.pt'}", "experiment.grid.points=[1,73,1,1]"],
-        tmp_path / "run",
-        config_name="analyze",
+        [f"checkpoint={ckpt}", "experiment.grid.points=[1,73,1,1]"], tmp_path / "run", config_name="analyze"
     )
-    metrics = analyze(cfg, tmp_path / "run")
+    metrics, objects = analyze(cfg, tmp_path / "run")
+    assert metrics["model"] == str(ckpt)
     assert metrics["sp"]["exact"]["lambda_min_euclidean"] == pytest.approx(-14.46, abs=0.01)  # = release 2 kg
     assert metrics["sp"]["grasp_2kg"]["lambda_min_euclidean"] == pytest.approx(2.0, abs=1e-6)  # now exact
+    assert all(model is objects["network"] for model, _ in objects["cases"].values())
+    # the kernel's evaluate hands the same network to the experiment: the same numbers
+    ev = compose_cfg(
+        ["experiment=sp_arm", f"checkpoint={ckpt}", "experiment.grid.points=[1,73,1,1]"],
+        tmp_path / "eval",
+        config_name="evaluate",
+    )
+    evaluated, _ = evaluate(ev, tmp_path / "eval")
+    assert evaluated["sp"] == metrics["sp"]
+
+
+def test_sp_checkpoint_of_another_plant_is_refused(tmp_path):
+    bio = Bioreactor()
+    path = write_run_checkpoint(tmp_path / "fig3.pt", compose_cfg(["experiment=fig3"]), AnalyticInverse(bio), plant=bio)
+    with pytest.raises(CheckpointError, match=r"made for plant .*Bioreactor.* pass the matching plant"):
+        prepare(compose_cfg([f"checkpoint={path}"], config_name="analyze"))
+    with pytest.raises(CheckpointError, match="does not exist"):
+        prepare(compose_cfg([f"checkpoint={tmp_path / 'none.pt'}"], config_name="analyze"))
 
 
 def test_analyze_cli(tmp_path):
@@ -191,7 +210,7 @@ def test_sign_proper_converges_invertive_diverges():
 
 
 def test_gain_runner(tmp_path):
-    metrics = train(compose_cfg(["experiment=gain_study"], tmp_path), tmp_path)
+    metrics, _ = train(compose_cfg(["experiment=gain_study"], tmp_path), tmp_path)
     assert_no_nan(load_metrics(tmp_path / "metrics.json"))
     assert abs(metrics["gain_slope"] + 1.0) < 0.15
     assert metrics["gain_study"]["break_lambda_dt"] is not None
@@ -201,7 +220,7 @@ def test_gain_runner(tmp_path):
 # --------------------------------------------------------------------------------------------- noise
 def test_noise_inputs_compensated_integrator_destabilises(tmp_path):
     cfg = compose_cfg(["experiment=noise", "experiment.noise.amplitudes=[0.001,0.3,1.0]"], tmp_path)
-    metrics = train(cfg, tmp_path)
+    metrics, _ = train(cfg, tmp_path)
     assert_no_nan(load_metrics(tmp_path / "metrics.json"))
     rows = {(r["injection"], r["input_noise_equivalent"]): r for r in metrics["noise"]["rows"]}
     clean = rows[("none", None)]
@@ -216,6 +235,101 @@ def test_noise_inputs_compensated_integrator_destabilises(tmp_path):
     assert rows[("integrator", 1.0)]["diverged"] == 1
 
 
-def test_analyze_rejects_non_analysis():
-    with pytest.raises(ValueError, match="is not an analysis"):
-        analyze(compose_cfg(["experiment=fig3"], config_name="analyze"), "/nonexistent")
+# --------------------------------------------------------------------------------------------- kernel
+@pytest.mark.parametrize("name, cls", [("sp_arm", SpArm), ("gain_study", GainStudy), ("noise", NoiseStudy)])
+def test_analyses_are_experiments(name, cls):
+    exp = prepare(compose_cfg([f"experiment={name}"], config_name="analyze"))
+    assert type(exp) is cls and exp.cfg.experiment.name == name
+    # the arm's simulation and controller settings come from conf/task/arm.yaml, the linear plant's
+    # sign check runs at the experiment's own Λ and Δt_c
+    cfg = exp.cfg
+    if name == "gain_study":
+        assert (cfg.controller.gain, cfg.sim.control_dt) == (20.0, 0.01)
+        assert (cfg.experiment.sign_check.gain, cfg.experiment.study.control_dt) == (20.0, 0.01)
+    else:
+        assert (cfg.sim.dt, cfg.sim.control_dt, cfg.sim.integrator, cfg.controller.gain) == (0.001, 0.01, "rk4", 50.0)
+        assert cfg.controller.speed_field._target_.endswith("SecondOrderField")
+    if name == "noise":
+        assert (exp.gain, exp.control_dt, exp.protocol.phase_s) == (50.0, 0.01, 3.0)
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ["experiment=sp_arm", "experiment.grid.pointz=3"],
+        ["experiment=sp_arm", "experiment.sp_cases.exact.plnt={}"],
+        ["experiment=gain_study", "experiment.study.gainz=[1,2]"],
+        ["experiment=gain_study", "experiment.study.duration_s=long"],
+        ["experiment=noise", "experiment.noise.amplitude=[0.1]"],
+    ],
+    ids=lambda o: o[-1],
+)
+def test_unknown_key_or_wrong_type_fails_at_compose(overrides):
+    with pytest.raises(ConfigCompositionException):
+        compose_cfg(overrides, config_name="analyze")
+
+
+@pytest.mark.parametrize(
+    "overrides, match",
+    [
+        (["experiment=sp_arm", "experiment.grid.low=[0,0]"], r"experiment\.grid\.low/high"),
+        (["experiment=sp_arm", "experiment.grid.samples=0"], r"experiment\.grid\.samples=0 must be"),
+        (["experiment=sp_arm", "+experiment.sp_cases.exact.plant.mass=1"], r"experiment\.sp_cases\.exact: .*mass"),
+        (["experiment=sp_arm", "+experiment.sp_cases.exact.plnt={}"], r"sp_cases\.exact: unknown key\(s\) \['plnt'\]"),
+        (["experiment=sp_arm", "+experiment.grid.pointz=3"], r"experiment\.grid: unknown key\(s\) \['pointz'\]"),
+        (["experiment=gain_study", "+experiment.study.gainz=[1]"], r"experiment\.study: unknown key\(s\)"),
+        (["experiment=noise", "+experiment.noise.amplitude=1"], r"experiment\.noise: unknown key\(s\)"),
+        (["experiment=gain_study", "experiment.study.gains=[8,4]"], r"experiment\.study\.gains=.* positive and"),
+        (["experiment=gain_study", "experiment.study.omega=0"], r"experiment\.study\.omega=0.0 must be > 0"),
+        (["experiment=gain_study", "experiment.study.duration_s=5"], r"experiment\.study\.duration_s=5.0 must exc"),
+        (["experiment=gain_study", "experiment.study.scale=-1"], r"experiment\.study: scale"),
+        (["experiment=gain_study", "experiment.study.gains=[100,200]"], r"the slope needs at least 2 gains"),
+        (["experiment=gain_study", "plant=arm"], r"needs plant=linear with 2 states and 2 inputs"),
+        (["experiment=noise", "experiment.noise.amplitudes=[]"], r"experiment\.noise\.amplitudes=\[\] must be"),
+        (["experiment=noise", "experiment.noise.gain=-1"], r"experiment\.noise\.gain=-1.0 must be > 0"),
+        (["experiment=noise", "experiment.noise.hold_steps=0"], r"noise\.hold_steps=0 must be an integer"),
+        (["experiment=noise", "experiment.phase_s=0.015"], r"experiment\.phase_s=0.015 must be an integer"),
+        (["experiment=noise", "perturbation=payload", "perturbation.mass=-1"], r"perturbation\.mass"),
+    ],
+    ids=lambda o: o[-1] if isinstance(o, list) else "",
+)
+def test_bad_values_fail_before_running(tmp_path, overrides, match):
+    cfg = compose_cfg(overrides, tmp_path, config_name="analyze")
+    with pytest.raises(ValueError, match=match):
+        prepare(cfg)
+    with pytest.raises(ValueError, match=match):
+        analyze(cfg, tmp_path)
+    assert not (tmp_path / "metrics.json").exists()
+
+
+def test_sp_needs_a_case():
+    cfg = compose_cfg(["experiment=sp_arm"], config_name="analyze")
+    cfg.experiment.sp_cases = {}
+    with pytest.raises(ValueError, match=r"experiment\.sp_cases: needs at least one case"):
+        prepare(cfg)
+
+
+@pytest.mark.parametrize("name", ["sp_arm", "gain_study", "noise"])
+@pytest.mark.parametrize("checkpoint", [True, False])
+def test_smoke_budget_and_no_checkpoint(tmp_path, name, checkpoint):
+    cfg = compose_cfg([f"experiment={name}", "debug=smoke", f"output.checkpoint={checkpoint}"], tmp_path)
+    metrics, _ = train(cfg, tmp_path)
+    assert_no_nan(load_metrics(tmp_path / "metrics.json"))
+    assert (tmp_path / "config.yaml").is_file() and not (tmp_path / "checkpoint.pt").exists()
+    assert not list(tmp_path.glob("*.png")) and not (tmp_path / "tensorboard").exists()  # debug=smoke: no outputs
+    if name == "sp_arm":
+        assert metrics["states"] == 9
+    elif name == "gain_study":
+        assert [r["gain"] for r in metrics["gain_study"]["rows"]] == [4.0, 8.0, 16.0, 200.0]
+    else:
+        assert len(metrics["noise"]["rows"]) == 3
+
+
+def test_gain_and_noise_figures_and_tensorboard(tmp_path):
+    for name in ("gain_study", "noise"):
+        out = tmp_path / name
+        train(
+            compose_cfg([f"experiment={name}", "debug=smoke", "output.figure=true", "output.tensorboard=true"], out),
+            out,
+        )
+        assert (out / f"{name}.png").is_file() and any((out / "tensorboard").iterdir())

@@ -16,6 +16,9 @@ from hydra.core.config_store import ConfigStore
 MODULES = (
     "sdsnet.run.tracking",
     "sdsnet.run.online",
+    "sdsnet.run.sp_arm",
+    "sdsnet.run.gain_study",
+    "sdsnet.run.noise_study",
 )
 
 _registered = False

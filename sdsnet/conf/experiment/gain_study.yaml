@@ -6,25 +6,21 @@
 # breaks. Then set-point steps with a sign-proper and an invertive D (rotation beyond 90°).
 # Run: python scripts/analyze.py experiment=gain_study
 defaults:
+  - /schema/experiment@experiment: gain_study
   - override /plant: linear
 
 controller:
-  gain: 20.0
-  speed_field:
-    field_gain: 1.0
-
+  gain: 20.0                     # Λ of the sign check (Λ·Δt_c = 0.2); the study sweeps its own gains
 sim:
-  dt: 0.01
-  control_dt: 0.01
+  control_dt: 0.01               # s; both parts run Euler at the control interval
 
 experiment:
   name: gain_study
-  runner: sdsnet.run.analysis.run_gain
   study:
     rotation_deg: 45.0           # D = R(θ) diag(scale)
     scale: [0.8, 0.8]
     gains: [4.0, 5.657, 8.0, 11.31, 16.0, 22.63, 32.0, 50.0, 75.0, 100.0, 125.0, 150.0, 175.0, 200.0, 250.0]
-    control_dt: 0.01             # s; Euler at the control interval
+    control_dt: ${sim.control_dt}
     duration_s: 8.0              # > one period 2π/ω
     amplitude: 1.0
     omega: 1.0                   # rad/s
@@ -32,8 +28,8 @@ experiment:
     fit_max_lambda_dt: 0.35
     fit_min_gain: 4.0
   sign_check:
-    gain: 20.0                   # Λ·Δt_c = 0.2
-    control_dt: 0.01
+    gain: ${controller.gain}
+    control_dt: ${sim.control_dt}
     duration_s: 20.0             # two set-point phases of 10 s
     setpoints: [[0.5, 0.5], [-0.5, 1.0]]
     field_gain: 1.0

@@ -2,26 +2,15 @@
 # Sign-properness of the arm model under grasp and release (SPEC §0.3, §2.3): D = A_true ∂p/∂ẋ
 # on the acceleration block (= M_true⁻¹ M̂), λ_min(D + Dᵀ) over a grid of the state, Euclidean and
 # in the model-inertia metric (M̂ D + (M̂ D)ᵀ). Run: python scripts/analyze.py experiment=sp_arm
-# [checkpoint=PATH] (a checkpoint's network replaces the analytic models of the cases).
+# [checkpoint=PATH] (a checkpoint's network replaces the analytic models of the cases). The arm's
+# simulation and controller settings come from conf/task/arm.yaml.
 defaults:
+  - /schema/experiment@experiment: sp_arm
   - override /network: analytic   # the arm's analytic inverse (a learned arm network needs a region)
   - override /plant: arm
 
-controller:
-  gain: 50.0
-  speed_field:
-    _target_: sdsnet.control.second_order.SecondOrderField
-    field_gain: 4.0
-    velocity_gain: 10.0
-
-sim:
-  dt: 0.001
-  control_dt: 0.01
-  integrator: rk4
-
 experiment:
   name: sp_arm
-  runner: sdsnet.run.analysis.run_sp
   grid:                                          # one value per state (q1, q2, q1dot, q2dot)
     low: [-3.14159265, -3.14159265, -1.0, -1.0]
     high: [3.14159265, 3.14159265, 1.0, 1.0]
