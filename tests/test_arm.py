@@ -11,13 +11,13 @@ from conftest import assert_no_nan, compose_cfg, load_metrics
 
 from sdsnet.control.controllers import SDSController
 from sdsnet.control.second_order import SecondOrderField
+from sdsnet.integrators import rk4_step
 from sdsnet.models.analytic import AnalyticInverse
 from sdsnet.perturbations.payload import PayloadEvents
 from sdsnet.plants.arm import TwoLinkArm
 from sdsnet.plants.base import ControlAffinePlant
-from sdsnet.run import train
-from sdsnet.run.arm_grasp import build_grasp
-from sdsnet.sim.integrators import rk4_step
+from sdsnet.run import evaluate, prepare, train
+from sdsnet.run.arm_grasp import ArmGrasp
 from sdsnet.sim.rollout import Protocol, rollout
 
 
@@ -196,30 +196,83 @@ def test_payload_schedule_per_element():
 def test_bad_grasp_config_fails_before_running(override, match, tmp_path):
     cfg = compose_cfg(["experiment=arm_grasp", override], tmp_path)
     with pytest.raises(ValueError, match=match):
-        build_grasp(cfg)
+        prepare(cfg)
     with pytest.raises(ValueError, match=match):
         train(cfg, tmp_path)
     assert not (tmp_path / "metrics.json").exists()
 
 
-def test_payload_unknown_key(tmp_path):
-    cfg = compose_cfg(["experiment=arm_grasp", "perturbation=none", "+experiment.payload.masss=1.0"], tmp_path)
-    with pytest.raises(ValueError, match=r"experiment\.payload: unknown key\(s\) \['masss'\]"):
-        build_grasp(cfg)
+def test_unknown_grasp_keys_fail_at_compose_time(tmp_path):
     with pytest.raises(hydra.errors.ConfigCompositionException, match="masss"):
         compose_cfg(["experiment=arm_grasp", "perturbation.masss=1.0"], tmp_path)
+    with pytest.raises(hydra.errors.ConfigCompositionException, match="payload"):  # not an experiment key
+        compose_cfg(["experiment=arm_grasp", "experiment.payload.mass=1.0"], tmp_path)
+
+
+def test_learned_network_must_be_learnt_first():
+    with pytest.raises(ValueError, match=r"network=rbf is a learned network: learn it first"):
+        prepare(compose_cfg(["experiment=arm_grasp", "network=rbf"]))
+
+
+def test_prepare_builds_everything_and_takes_a_given_network():
+    """``prepare`` returns the experiment (nothing run); a given network (a checkpoint's) is the model
+    of the cases; the controller and simulation steps are those of conf/task/arm.yaml."""
+    from sdsnet.models.rbf import RBFInverse
+
+    cfg = compose_cfg(["experiment=arm_grasp"])
+    exp = prepare(cfg)
+    assert isinstance(exp, ArmGrasp) and exp.grasp.n_cases == 5
+    assert (cfg.sim.dt, cfg.sim.control_dt, cfg.sim.integrator, cfg.controller.gain) == (0.001, 0.01, "rk4", 50.0)
+    assert cfg.controller.speed_field.field_gain == 4.0 and cfg.controller.speed_field.velocity_gain == 10.0
+    net = RBFInverse(n=4, m=2, region_low=[-2.5, -2.0, -4.0, -4.0], region_high=[1.5, 2.0, 4.0, 4.0], units=8)
+    given = ArmGrasp(cfg, network=net)
+    assert given.network is net and given.twin_setup.model.models[0] is net
+
+
+def test_mismatch_perturbation_runs_the_grasp_protocol_without_payload(tmp_path):
+    """``perturbation=mismatch``: the model believes m2 is 20 % lighter, no payload is grasped; the
+    deviation from the twin with the true model is reported over the episode, falling with Λ."""
+    cfg = compose_cfg(
+        ["experiment=arm_grasp", "perturbation=mismatch", "+perturbation.model_scale.m2=0.8", "debug=smoke"], tmp_path
+    )
+    exp = prepare(cfg)
+    assert exp.grasp.events is None and exp.twin_setup.schedule is None
+    assert float(exp.network.plant.params["m2"]) == pytest.approx(0.8)  # the model is off by the mismatch
+    metrics, _ = train(cfg, tmp_path)
+    runs = metrics["runs"]
+    assert metrics["payload"] == "model.m2×0.8"
+    for case in ("static", "sds_gain_50", "sds_gain_100"):
+        assert runs[case]["max_dev_holding_rad"] is None and runs[case]["max_dev_after_release_rad"] is None
+    assert runs["static"]["max_dev_rad"] > 3 * runs["sds_gain_50"]["max_dev_rad"] > 0
+    assert runs["sds_gain_50"]["max_dev_rad"] > runs["sds_gain_100"]["max_dev_rad"] > 0
+    assert runs["sds_gain_200"]["diverged"] == 1
+
+
+def test_no_checkpoint_when_switched_off(tmp_path):
+    cfg = compose_cfg(["experiment=arm_grasp", "debug=smoke", "output.checkpoint=false"], tmp_path)
+    metrics, _ = train(cfg, tmp_path)
+    assert (tmp_path / "metrics.json").is_file() and metrics["runs"]["sds_gain_50"]["diverged"] == 0
+    assert not (tmp_path / "checkpoint.pt").exists()
 
 
 # --------------------------------------------------------------------------------------------- SPEC §2.3 demo
 SPEC_MAX_HOLDING = {"static": 0.959, "sds_gain_25": 0.435, "sds_gain_50": 0.232, "sds_gain_100": 0.107}
+# README: max / RMS deviation while holding, max after the release (rad)
+README_TABLE = {
+    "static": (0.956, 0.769, 0.757),
+    "sds_gain_25": (0.438, 0.214, 0.170),
+    "sds_gain_50": (0.231, 0.108, 0.081),
+    "sds_gain_100": (0.116, 0.047, 0.038),
+}
 
 
 @pytest.fixture(scope="module")
 def grasp_metrics(tmp_path_factory):
     out = tmp_path_factory.mktemp("arm_grasp")
-    cfg = compose_cfg(["experiment=arm_grasp", "output.checkpoint=true"], out)
-    train(cfg, out)
-    return load_metrics(out / "metrics.json"), out
+    cfg = compose_cfg(["experiment=arm_grasp", "output.checkpoint=true"], out, outputs=True)
+    metrics, _ = train(cfg, out)
+    assert load_metrics(out / "metrics.json") == metrics
+    return metrics, out
 
 
 def test_arm_grasp_reproduces_spec_table(grasp_metrics):
@@ -240,6 +293,25 @@ def test_arm_grasp_reproduces_spec_table(grasp_metrics):
     div = runs["sds_gain_200"]
     assert div["diverged"] == 1 and div["max_dev_holding_rad"] is None and div["diverged_at_s"] is not None
     assert (out / "checkpoint.pt").is_file() and (out / "config.yaml").is_file()
+    assert (out / "arm_grasp.png").is_file() and any((out / "tensorboard").iterdir())
+
+
+def test_arm_grasp_reproduces_readme_table(grasp_metrics):
+    runs = grasp_metrics[0]["runs"]
+    for case, (max_hold, rms_hold, max_after) in README_TABLE.items():
+        m = runs[case]
+        got = (m["max_dev_holding_rad"], m["rms_dev_holding_rad"], m["max_dev_after_release_rad"])
+        assert got == pytest.approx((max_hold, rms_hold, max_after), abs=5e-4), case
+    assert runs["sds_gain_200"]["diverged_at_s"] == pytest.approx(0.31)
+
+
+def test_evaluate_an_arm_grasp_checkpoint_reproduces_the_run(grasp_metrics, tmp_path):
+    """``evaluate`` rebuilds the checkpoint's model and runs the grasp protocol with it."""
+    metrics, out = grasp_metrics
+    cfg = compose_cfg(["experiment=arm_grasp", f"checkpoint={out / 'checkpoint.pt'}"], tmp_path, config_name="evaluate")
+    again, objects = evaluate(cfg, tmp_path)
+    assert isinstance(objects["experiment"], ArmGrasp)
+    assert again["runs"] == metrics["runs"]
 
 
 def test_arm_grasp_sds_ends_on_target(grasp_metrics):
@@ -270,28 +342,21 @@ def test_with_params_rederives_inertias_from_new_masses_and_lengths():
 def test_payload_perturbation_in_the_generic_tracking_run():
     """perturbation=payload works in any tracking run: the exact-model case follows the payload
     too, and the deviations from it match SPEC §2.3 (Λ = 50: 0.232 rad, static 0.959 rad; 20 %)."""
-    from sdsnet.run.setup import build, simulate
+    from omegaconf import open_dict
 
-    cfg = compose_cfg(
-        [
-            "experiment=robustness",
-            "plant=arm",
-            "perturbation=payload",
-            "network=analytic",
-            "experiment.q0=[-1.5707963267948966,0,0,0]",
-            "experiment.setpoints=[[0,0,0,0],[0.6,0,0,0]]",
-            "experiment.phase_s=3.0",
-            "sim.dt=0.001",
-            "sim.control_dt=0.01",
-            "sim.integrator=rk4",
-            "controller.gain=50",
-            "controller.speed_field._target_=sdsnet.control.SecondOrderField",
-            "+controller.speed_field.velocity_gain=10",
-            "controller.speed_field.field_gain=4",
-            "~experiment.cases",
-            "+experiment.cases={exact:{model:exact},sds:{model:network},static:{model:network,feedback:false}}",
-        ]
-    )
+    from sdsnet.run.builders import CaseSpec, build, simulate
+
+    # plant=arm brings the arm's simulation, speed field and Λ (conf/task/arm.yaml); the protocol is its own
+    cfg = compose_cfg(["experiment=robustness", "plant=arm", "perturbation=payload", "network=analytic"])
+    with open_dict(cfg):
+        for key in ("q0", "setpoints", "phase_s"):
+            cfg.experiment[key] = cfg.task.protocol[key]
+        cfg.experiment.cases = {
+            "exact": CaseSpec(model="exact"),
+            "sds": CaseSpec(model="network"),
+            "static": CaseSpec(model="network", feedback=False),
+        }
+    assert (cfg.sim.dt, cfg.sim.control_dt, cfg.sim.integrator, cfg.controller.gain) == (0.001, 0.01, "rk4", 50.0)
     result = simulate(cfg, build(cfg))
     dev = (result.q[:, 1:, :2] - result.q[:, :1, :2]).abs().amax(dim=(0, 2))
     assert not bool(result.diverged.any())

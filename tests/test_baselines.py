@@ -19,7 +19,7 @@ from sdsnet.control.speed_field import ProportionalField
 from sdsnet.models.base import LearnedInverse
 from sdsnet.models.matrix import MatrixInverse
 from sdsnet.plants.linear import LinearPlant
-from sdsnet.run import train
+from sdsnet.run import prepare, train
 from sdsnet.sim.rollout import Protocol, rollout
 
 SETPOINTS = [[0.5, 0.5], [-0.5, 1.0]]
@@ -155,20 +155,43 @@ def test_fel_rejects_bad_arguments():
 
 
 # --------------------------------------------------------------------------------------------- compare
-def test_compare_runner_small(tmp_path):
+# README: fig3 phase-end errors (%) per controller, Λ·Δt_c = 0.5
+README_FIG3 = {
+    "static": (47.13, 45.25),
+    "sds": (0.0020, 0.0008),
+    "pi": (0.0095, 0.0033),
+    "dob": (0.0032, 0.0010),
+    "tdc": (1.158, 0.816),
+}
+SMALL_ARM = (
+    # a 2 s arm episode: grasp at 0.5 s, release at 1.5 s, target switch at 1 s
+    "experiment.benchmarks.arm_grasp.overrides=['task.gain=50.0','experiment.phase_s=1.0',"
+    "'perturbation.grasp_s=0.5','perturbation.release_s=1.5']"
+)
+
+
+@pytest.fixture(scope="module")
+def small_compare(tmp_path_factory):
+    out = tmp_path_factory.mktemp("compare")
     cfg = compose_cfg(
         [
             "experiment=compare",
             "experiment.controllers=[static,sds,pi,dob,tdc]",
-            # a 2 s arm episode: grasp at 0.5 s, release at 1.5 s, target switch at 1 s
-            "experiment.benchmarks.arm_grasp.overrides=['controller.gain=50.0','experiment.phase_s=1.0',"
-            "'perturbation.grasp_s=0.5','perturbation.release_s=1.5']",
+            SMALL_ARM,
             "experiment.fel.pretrain_samples=500",
+            "output.checkpoint=false",
         ],
-        tmp_path,
+        out,
+        outputs=True,
     )
-    metrics = train(cfg, tmp_path)
-    assert_no_nan(load_metrics(tmp_path / "metrics.json"))
+    metrics, objects = train(cfg, out)
+    assert load_metrics(out / "metrics.json") == metrics
+    return metrics, objects, out
+
+
+def test_compare_runner_small(small_compare):
+    metrics, _, out = small_compare
+    assert_no_nan(metrics)
     table = {(r["benchmark"], r["controller"]): r for r in metrics["table"]}
     assert len(table) == 12
     fig3 = {k: table[("fig3", k)] for k in ("static", "sds", "pi", "dob", "tdc")}
@@ -179,13 +202,101 @@ def test_compare_runner_small(tmp_path):
     for k in ("sds", "pi", "dob", "tdc"):
         assert arm[k]["peak_deviation"] < 0.6 * arm["static"]["peak_deviation"], k
     assert table[("fig3", "sds_learned_rbf")]["diverged"] == 0
-    assert (tmp_path / "compare.md").read_text().startswith("| benchmark |")
+    fel = table[("fig3", "fel_learned_rbf")]
+    assert fel["fel_updates"] > 0 and fel["u_fb_norm_end"] is not None
+    assert (out / "compare.md").read_text().startswith("| benchmark |")
+    assert (out / "compare.png").is_file() and (out / "config.yaml").is_file()
+    assert not (out / "checkpoint.pt").exists()  # output.checkpoint=false: no checkpoint
+
+
+def test_compare_fig3_rows_match_readme(small_compare):
+    """The fig3 benchmark is the shipped experiment=fig3 (untouched by the small arm settings)."""
+    rows = {r["controller"]: r for r in small_compare[0]["table"] if r["benchmark"] == "fig3"}
+    for name, (first, second) in README_FIG3.items():
+        got = rows[name]["phase_end_error"]
+        assert got == pytest.approx([first, second], rel=0.02, abs=5e-5), name
+    assert rows["static"]["peak_deviation"] == pytest.approx(47.59, abs=0.01)
+    assert rows["sds"]["peak_deviation"] == pytest.approx(10.37, abs=0.01)
+
+
+def test_compare_benchmarks_are_the_shipped_experiments(small_compare):
+    """Each benchmark is built by its own experiment class from the shipped config, and each controller
+    from conf/controller/<name>.yaml with the benchmark's Λ (task.gain) and speed field."""
+    from sdsnet.control.baselines import DisturbanceObserver, PIController, TimeDelayControl
+    from sdsnet.control.controllers import StaticController
+    from sdsnet.run.arm_grasp import ArmGrasp
+    from sdsnet.run.tracking import Tracking
+
+    objects = small_compare[1]
+    assert isinstance(objects["benchmarks"]["fig3"], Tracking)
+    assert isinstance(objects["benchmarks"]["arm_grasp"], ArmGrasp)
+    kinds = {"static": StaticController, "sds": SDSController, "pi": PIController}
+    kinds.update(dob=DisturbanceObserver, tdc=TimeDelayControl)
+    for name, prepared in objects["prepared"].items():
+        gain = 1.0 if name == "fig3" else 50.0
+        for label, cls in kinds.items():
+            ctl = prepared.controllers[label]
+            assert type(ctl) is cls, (name, label)
+            assert ctl.state_dict()["gain"].tolist() == [0.0 if label == "static" else gain] * 2, (name, label)
+    assert type(objects["prepared"]["arm_grasp"].controllers["sds"].speed_field).__name__ == "SecondOrderField"
+
+
+def test_compare_rows_go_through_simulate(tmp_path):
+    """sim.measurement_noise reaches the benchmark rollouts (they run through builders.simulate)."""
+    base = ["experiment=compare", "experiment.controllers=[sds]", "~experiment.benchmarks.arm_grasp", "debug=smoke"]
+    base.append("experiment.fel.controllers=[sds]")
+    clean, _ = train(compose_cfg(base, tmp_path / "clean"), tmp_path / "clean")
+    noisy, _ = train(compose_cfg([*base, "sim.measurement_noise=0.001"], tmp_path / "noisy"), tmp_path / "noisy")
+    assert len(clean["table"]) == 2
+    for a, b in zip(clean["table"], noisy["table"]):
+        assert a["controller"] == b["controller"] and a["phase_end_error"] != b["phase_end_error"]
+    assert not (tmp_path / "clean" / "checkpoint.pt").exists()
+
+
+def test_compare_any_tracking_experiment_is_a_benchmark(tmp_path):
+    """A benchmark is any shipped experiment whose class can run a set of controllers (here Tracking)."""
+    cfg = compose_cfg(
+        [
+            "experiment=compare",
+            "experiment.controllers=[static,sds,tdc]",
+            "~experiment.benchmarks.arm_grasp",
+            "~experiment.benchmarks.fig3",
+            "+experiment.benchmarks.linear_step={}",
+            "experiment.fel.controllers=[]",
+            "debug=smoke",
+        ],
+        tmp_path,
+    )
+    metrics, _ = train(cfg, tmp_path)
+    rows = {r["controller"]: r for r in metrics["table"]}
+    assert set(rows) == {"static", "sds", "tdc"} and {r["benchmark"] for r in metrics["table"]} == {"linear_step"}
+    assert rows["sds"]["phase_end_error"][-1] < 0.1 * rows["static"]["phase_end_error"][-1]
 
 
 def test_compare_rejects_unknown_controller(tmp_path):
     cfg = compose_cfg(["experiment=compare", "experiment.controllers=[sds,lqr]"], tmp_path)
     with pytest.raises(ValueError, match=r"experiment\.controllers: unknown \['lqr'\]"):
         train(cfg, tmp_path)
+
+
+@pytest.mark.parametrize(
+    "override, match",
+    [
+        ("+experiment.benchmarks.nope.overrides=[]", r"experiment\.benchmarks: 'nope' is not a benchmark"),
+        ("+experiment.benchmarks.learn_bioreactor.overrides=[]", r"\(Learn\) cannot run a set"),
+        ("+experiment.benchmarks.compare={}", r"\(Compare\) cannot run a set"),
+        ("+experiment.benchmarks.fig3.overridez=[]", r"benchmarks\.fig3: unknown key\(s\) \['overridez'\]"),
+        ("experiment.fel.benchmark=gain", r"experiment\.fel\.benchmark='gain'"),
+        ("experiment.fel.controllers=[sds,lqr]", r"experiment\.fel: unknown controller\(s\) \['lqr'\]"),
+        ("experiment.fel.network._target_=sdsnet.models.analytic.AnalyticInverse", r"needs a learned network"),
+        ("experiment.controllers=[fel]", r"needs a learned model"),
+    ],
+)
+def test_compare_bad_config_fails_before_running(override, match, tmp_path):
+    cfg = compose_cfg(["experiment=compare", override], tmp_path)
+    with pytest.raises(ValueError, match=match):
+        prepare(cfg)
+    assert not (tmp_path / "metrics.json").exists()
 
 
 @pytest.mark.parametrize("cls", [PIController, DisturbanceObserver, TimeDelayControl])

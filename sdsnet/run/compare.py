@@ -1,271 +1,99 @@
 """``experiment=compare``: SDS beside the controllers it is measured against (SPEC §2.5, §4.1, §4.7).
 
-Same plant, same model, same speed field, same gain (Λ·Δt_c = 0.5): static inverse, SDS, PI on the
-integrated speed-field error, a first-order disturbance observer, time-delay control — on the
-bioreactor's Fig. 3 protocol (unconstrained, model γ/1.13) and on ``arm_grasp`` (2 kg payload the
-model never knows). With a learned network (an RBF fitted offline to the approximate bioreactor
-model), feedback-error learning beside SDS. Each benchmark is the shipped experiment config
-(``experiment=fig3`` / ``experiment=arm_grasp``, composed with ``experiment.benchmarks.<name>.overrides``),
-so the numbers are those of the same protocol. One table in ``metrics.json["table"]``.
+Same plant, same model, same speed field, same Λ (Λ·Δt_c = 0.5): the controllers of
+``experiment.controllers`` — options of ``conf/controller/`` (static inverse, SDS, PI on the integrated
+speed-field error, a first-order disturbance observer, time-delay control) — on each benchmark of
+``experiment.benchmarks``: a shipped experiment (``experiment=fig3``: the bioreactor, model γ/1.13;
+``experiment=arm_grasp``: a 2 kg payload the model never knows) composed with its ``overrides``, whose
+experiment class runs the controllers in one batched rollout (its ``benchmark`` method), so the
+numbers are those of the same protocol. With learned networks (``experiment.fel``: an RBF fitted
+offline to the benchmark's approximate model), feedback-error learning (``conf/controller/fel.yaml``)
+beside SDS. One table in ``metrics.json["table"]``, ``compare.md`` and ``compare.png``.
 """
 
 from __future__ import annotations
 
-import copy
 import logging
-import math
 import time
-from dataclasses import dataclass
-from pathlib import Path
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Optional
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
-from omegaconf import DictConfig, OmegaConf, open_dict  # noqa: E402
+from omegaconf import MISSING, DictConfig, OmegaConf  # noqa: E402
 
-from sdsnet.control.baselines import FeedbackErrorLearning  # noqa: E402
-from sdsnet.control.controllers import Controller  # noqa: E402
-from sdsnet.models.analytic import AnalyticInverse  # noqa: E402
 from sdsnet.models.base import InverseModel  # noqa: E402
-from sdsnet.run.arm_grasp import build_grasp, grasp_metrics, simulate_grasp  # noqa: E402
-from sdsnet.run.config import compose_config  # noqa: E402
-from sdsnet.run.logger import RunLogger  # noqa: E402
-from sdsnet.run.metrics import write_json  # noqa: E402
-from sdsnet.run.setup import Case, Setup, build, instantiate_checked  # noqa: E402
-from sdsnet.sim.rollout import RolloutResult, rollout  # noqa: E402
+from sdsnet.plants.mechanical import MechanicalPlant  # noqa: E402
+from sdsnet.run.benchmark import BenchmarkRun, Contender, PreparedBenchmark, clean, controller_config  # noqa: E402
+from sdsnet.run.builders import build_plant, instantiate_checked, is_learned, runtime  # noqa: E402
+from sdsnet.run.config import compose_config, group_options  # noqa: E402
+from sdsnet.run.context import RunContext  # noqa: E402
+from sdsnet.run.experiment import Experiment, experiment_class, make_experiment  # noqa: E402
 
 log = logging.getLogger("sdsnet")
 
-CONTROLLERS = {
-    "static": "sdsnet.control.StaticController",
-    "sds": "sdsnet.control.SDSController",
-    "pi": "sdsnet.control.baselines.PIController",
-    "dob": "sdsnet.control.baselines.DisturbanceObserver",
-    "tdc": "sdsnet.control.baselines.TimeDelayControl",
-}
-BENCHMARK_KEYS = {"overrides"}
-FEL_KEYS = {
-    "network",
-    "feedback_gain",
-    "learn_every",
-    "pretrain_samples",
-    "pretrain_qdot",
-    "benchmark",
-    "region_low",
-    "region_high",
-}
 _EPS = 1e-9
+
+COLUMNS = {
+    "phase_end_error": "max |error| over the components at the end of each phase (% of the set-point "
+    "for fig3, rad for arm_grasp)",
+    "settle_time_s": "per phase, from the phase start: |error| stays below the benchmark's threshold "
+    "(fig3: 2 % per component; arm: 0.02 rad max over joints); null = not settled",
+    "peak_deviation": "max over time of the deviation from the exact-model twin (fig3: whole run, %; "
+    "arm: while holding, rad)",
+    "peak_deviation_after_release": "arm: max deviation after the release (rad)",
+}
+
+
+@dataclass
+class LearnedRows:
+    """``experiment.fel``: controllers with their own copy of a learned network fitted offline to the
+    benchmark's model, each compared with ``reference`` on the exact model (rows ``<controller>_<label>``;
+    ``controllers: []``: none)."""
+
+    benchmark: str = "fig3"  # one of experiment.benchmarks
+    controllers: list[str] = field(default_factory=lambda: ["sds", "fel"])  # conf/controller/ options; []: none
+    reference: str = "sds"  # the controller on the exact model that the rows deviate from
+    label: str = "learned_rbf"
+    region_low: Optional[list[float]] = None  # noqa: UP007, UP045 - null: the benchmark's task region
+    region_high: Optional[list[float]] = None  # noqa: UP007, UP045
+    pretrain_samples: int = 4000  # offline fit to the benchmark's model over the region
+    pretrain_qdot: float = 0.05  # |q̇| range of the fit
+    network: dict[str, Any] = field(default_factory=dict)  # a learned network config (_target_: ...)
+
+
+@dataclass
+class CompareConfig:
+    """``experiment:`` of ``experiment=compare``."""
+
+    _target_: str = "sdsnet.run.compare.Compare"
+    name: str = MISSING
+    controllers: list[str] = MISSING  # options of conf/controller/
+    controller_settings: dict[str, Any] = field(default_factory=dict)  # name -> keys over its yaml
+    benchmarks: dict[str, Any] = field(default_factory=dict)  # shipped experiment -> {overrides: [key=value, ...]}
+    fel: LearnedRows = field(default_factory=LearnedRows)  # fel.controllers=[]: no learned-network rows
+    smoke: dict[str, Any] = field(default_factory=lambda: {"fel.pretrain_samples": 500})  # + each benchmark's
 
 
 def compose_benchmark(cfg: DictConfig, name: str, overrides: list[str]) -> DictConfig:
-    """The shipped ``experiment=<name>`` config (with the run's device, dtype and seed and ``overrides``)."""
-    ov = [f"experiment={name}", f"device={cfg.device}", f"dtype={cfg.dtype}", f"seed={cfg.seed}", *overrides]
-    ov += ["output.tensorboard=false", "output.figure=false", "output.checkpoint=false"]
+    """The shipped ``experiment=<name>`` config with the run's device, dtype, seed, smoke and
+    measurement noise, then ``overrides``; its own outputs off (the comparison writes them)."""
+    ov = [f"experiment={name}", f"device={cfg.device}", f"dtype={cfg.dtype}", f"seed={cfg.seed}"]
+    ov += [f"smoke={str(bool(cfg.get('smoke', False))).lower()}", f"sim.measurement_noise={cfg.sim.measurement_noise}"]
+    ov += [*overrides, "output.tensorboard=false", "output.figure=false", "output.checkpoint=false"]
     return compose_config(ov)
 
 
-def make(bench: DictConfig, kind: str, model: InverseModel, gains: list[float], plant) -> Controller:  # noqa: ANN001
-    """Controller ``kind`` with the benchmark's controller settings (speed field, velocity, clip)."""
-    node = OmegaConf.create(OmegaConf.to_container(bench.controller, resolve=True))
-    node._target_ = CONTROLLERS[kind]
-    if kind == "static":
-        gains = [0.0] * len(gains)
-        for key in ("velocity", "anti_windup"):
-            node.pop(key, None)
-    return instantiate_checked(
-        node, "controller", model=model, gain=gains, control_dt=float(bench.sim.control_dt),
-        u_low=plant.u_low, u_high=plant.u_high,
-    )  # fmt: skip
+def benchmark_classes() -> list[str]:
+    """The experiment classes that can benchmark controllers (for messages)."""
+    from sdsnet.run.schema import experiment_classes
+
+    return sorted(cls.__name__ for cls in experiment_classes().values() if callable(getattr(cls, "benchmark", None)))
 
 
-def _clean(x: float) -> float | None:
-    return round(float(x), 6) if x is not None and math.isfinite(float(x)) else None
-
-
-def _max_abs(values: list) -> float | None:
-    vals = [abs(v) for v in values if v is not None]
-    return max(vals) if vals and len(vals) == len(values) else None
-
-
-def _max_or_none(values: list) -> float | None:
-    return None if any(v is None for v in values) else max(values)
-
-
-# --------------------------------------------------------------------------------------------- batching
-class RowModel(InverseModel):
-    """Rows ``rows`` of a batched model (whose per-element parameters or state belong to a batch of
-    ``batch``): the sub-batch is placed into a full batch (other rows: copies of its first row)."""
-
-    def __init__(self, model: InverseModel, rows: list[int], batch: int) -> None:
-        super().__init__()
-        self.model = model
-        self.n, self.m = model.n, model.m
-        self.rows = list(rows)
-        self.batch = int(batch)
-
-    def forward(self, q: torch.Tensor, qdot: torch.Tensor) -> torch.Tensor:
-        idx = torch.tensor(self.rows, device=q.device)
-        full_q = q[:1].expand(self.batch, -1).clone().index_copy_(0, idx, q)
-        full_v = qdot[:1].expand(self.batch, -1).clone().index_copy_(0, idx, qdot)
-        return self.model(full_q, full_v).index_select(0, idx)
-
-
-class ControllerBank(Controller):
-    """Several controllers in one batched rollout: controller ``i`` acts on the rows ``rows[i]``."""
-
-    def __init__(self, controllers: list[Controller], rows: list[list[int]]) -> None:
-        self.controllers = controllers
-        self.rows = [list(r) for r in rows]
-        self.needs_velocity = any(c.needs_velocity for c in controllers)
-
-    def reset(self, q0: torch.Tensor) -> None:
-        for c, r in zip(self.controllers, self.rows):
-            c.reset(q0[r])
-
-    def act(self, q, q_star, qdot=None, active=None):  # noqa: ANN001, ANN201
-        out = None
-        for c, r in zip(self.controllers, self.rows):
-            u = c.act(q[r], q_star[r], None if qdot is None else qdot[r], None if active is None else active[r])
-            if out is None:
-                out = torch.empty(q.shape[0], u.shape[-1], dtype=u.dtype, device=u.device)
-            out[r] = u
-        return out
-
-
-def _element(plant, i: int):  # noqa: ANN001, ANN202
-    """Batch element ``i`` of a batched plant (its own parameter values, batch of one)."""
-    values = {k: (v[i : i + 1] if v.dim() > len(plant.param_shape(k)) else v) for k, v in plant.params.items()}
-    return plant.with_params(**values)
-
-
-# --------------------------------------------------------------------------------------------- fig3
-def tracking_row(result: RolloutResult, i: int, ref: int, name: str, kind: str, unit: str = "%") -> dict:
-    """A table row for batch element ``i`` with its exact-model reference ``ref``."""
-    dead = bool(result.diverged[i])
-    pe = result.phase_end_error_pct[:, i]
-    st = result.settle_time_s[:, i]
-    dev = (result.error_pct[:, i] - result.error_pct[:, ref]).abs().amax(-1)
-    return {
-        "benchmark": name,
-        "controller": kind,
-        "unit": unit,
-        "phase_end_error": [None if dead else _max_abs([_clean(e) for e in pe[p]]) for p in range(pe.shape[0])],
-        "settle_time_s": [None if dead else _max_or_none([_clean(s) for s in st[p]]) for p in range(st.shape[0])],
-        "peak_deviation": None if dead or bool(result.diverged[ref]) else _clean(dev.max()),
-        "peak_deviation_after_release": None,
-        "diverged": int(dead),
-    }
-
-
-def _with_cases(bench: DictConfig, cases: dict) -> Setup:
-    with open_dict(bench):
-        bench.experiment.cases = cases
-    return build(bench)
-
-
-def run_tracking_benchmark(cfg: DictConfig, name: str, bench: DictConfig, kinds: list[str]) -> tuple[list, dict]:
-    """Every controller on the approximate model and on the exact model (its reference), one rollout."""
-    k = len(kinds)
-    cases = {f"{kind}": {"model": "network"} for kind in kinds}
-    cases.update({f"{kind}_exact": {"model": "exact"} for kind in kinds})
-    setup = _with_cases(bench, cases)
-    gain = float(bench.controller.gain)
-    rows = [[i, k + i] for i in range(k)]
-    bank = ControllerBank(
-        [make(bench, kind, RowModel(setup.model, r, 2 * k), [gain, gain], setup.plant) for kind, r in zip(kinds, rows)],
-        rows,
-    )
-    with torch.no_grad():
-        result = rollout(setup.plant, bank, setup.protocol, record=True)
-    table = [tracking_row(result, i, k + i, name, kind) for i, kind in enumerate(kinds)]
-    return table, {kind: (result, i, k + i) for i, kind in enumerate(kinds)}
-
-
-def fel_rows(cfg: DictConfig, name: str, bench: DictConfig, spec: dict) -> tuple[list, dict]:
-    """SDS and FEL, each with its own copy of a learned network fitted offline to the approximate model,
-    beside SDS with the exact model (the reference for the peak deviation), in one rollout."""
-    setup = _with_cases(
-        bench, {"sds_rbf": {"model": "network"}, "fel_rbf": {"model": "network"}, "exact": {"model": "exact"}}
-    )
-    nominal, pert = setup.nominal, setup.perturbation
-    low = list(spec.get("region_low") or [max(a, 1e-3) for a in nominal.domain_low])
-    high = list(spec.get("region_high") or nominal.domain_high)
-    gen = torch.Generator(device="cpu").manual_seed(int(cfg.seed))
-    lo = torch.as_tensor(low, dtype=setup.dtype)
-    hi = torch.as_tensor(high, dtype=setup.dtype)
-    q = lo + (hi - lo) * torch.rand(
-        int(spec.get("pretrain_samples", 4000)), nominal.n, generator=gen, dtype=setup.dtype
-    )
-    qdot = float(spec.get("pretrain_qdot", 0.05)) * (2 * torch.rand(q.shape, generator=gen, dtype=setup.dtype) - 1)
-    q, qdot = q.to(setup.device), qdot.to(setup.device)  # drawn on the CPU (the generator), used on the device
-    with torch.no_grad():
-        target = AnalyticInverse(pert.model_plant(nominal))(q, qdot)
-    nets = []
-    for _ in range(2):
-        net = instantiate_checked(
-            OmegaConf.create(spec["network"]), "experiment.fel.network", n=nominal.n, m=nominal.m,
-            region_low=low, region_high=high,
-        ).to(device=setup.device, dtype=setup.dtype)  # fmt: skip
-        with torch.no_grad():
-            net.update(q, qdot, target)
-        nets.append(net)
-    gain = float(bench.controller.gain)
-    field = instantiate_checked(bench.controller.speed_field, "controller.speed_field")
-    fel = FeedbackErrorLearning(
-        nets[1], field, float(spec.get("feedback_gain", 0.3)), float(bench.sim.control_dt),
-        learn_every=int(spec.get("learn_every", 1)),
-    )  # fmt: skip
-    bank = ControllerBank(
-        [
-            make(bench, "sds", nets[0], [gain], setup.plant),
-            fel,
-            make(bench, "sds", AnalyticInverse(_element(setup.plant, 2)), [gain], setup.plant),
-        ],
-        [[0], [1], [2]],
-    )
-    with torch.no_grad():
-        result = rollout(setup.plant, bank, setup.protocol, record=True)
-    rows = [tracking_row(result, 0, 2, name, "sds_learned_rbf"), tracking_row(result, 1, 2, name, "fel_learned_rbf")]
-    rows[1]["u_fb_norm_end"] = _clean(fel.stats.get("u_fb_norm", math.nan))
-    rows[1]["fel_updates"] = int(getattr(nets[1], "updates", torch.tensor(0)))
-    return rows, {"sds_learned_rbf": (result, 0, 2), "fel_learned_rbf": (result, 1, 2)}
-
-
-# --------------------------------------------------------------------------------------------- arm
-def run_arm_benchmark(cfg: DictConfig, name: str, bench: DictConfig, kinds: list[str]) -> tuple[list, dict]:
-    """Every controller on the grasp protocol (and its informed twin), one batched rollout."""
-    gain = float(bench.controller.gain)
-    k = len(kinds)
-    gs = build_grasp(bench, cases=[Case(name=kind, model="network", gain=gain) for kind in kinds])
-    rows = [[i, k + i] for i in range(k)]
-
-    def factory(model: InverseModel) -> Controller:
-        subs = [make(bench, kind, RowModel(model, r, 2 * k), [gain, gain], gs.plant) for kind, r in zip(kinds, rows)]
-        return ControllerBank(subs, rows)
-
-    result = simulate_grasp(bench, gs, factory)
-    metrics = grasp_metrics(result, gs, float(bench.experiment.settle_threshold_pct) / 100.0)
-    table = []
-    for kind in kinds:
-        m = metrics[kind]
-        table.append(
-            {
-                "benchmark": name,
-                "controller": kind,
-                "unit": "rad",
-                "phase_end_error": [_max_abs(p) for p in m["phase_end_error_rad"]],
-                "settle_time_s": m["settle_time_s"],
-                "peak_deviation": m["max_dev_holding_rad"],
-                "peak_deviation_after_release": m["max_dev_after_release_rad"],
-                "diverged": m["diverged"],
-            }
-        )
-    return table, {kind: (result, i, k + i) for i, kind in enumerate(kinds)}
-
-
-# --------------------------------------------------------------------------------------------- run
 def format_table(rows: list[dict]) -> str:
     """Markdown table of the comparison (one row per benchmark and controller)."""
 
@@ -284,123 +112,165 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-@dataclass
-class Comparison:
-    """The validated comparison: controller kinds, each benchmark's composed config, the FEL settings."""
+class Compare(Experiment):
+    """Every controller on every benchmark (and the learned-network rows), one batched rollout each."""
 
-    kinds: list[str]
-    composed: dict[str, DictConfig]
-    fel: dict | None
+    schema: ClassVar[type] = CompareConfig
+    schema_name: ClassVar[str] = "compare"
 
-
-def prepare(cfg: DictConfig) -> Comparison:
-    """What ``sdsnet.run.prepare(cfg)`` calls for this runner: every benchmark composed and built
-    (and so validated) with every controller, nothing run."""
-    exp = cfg.experiment
-    kinds = list(exp.controllers)
-    unknown = sorted(set(kinds) - set(CONTROLLERS))
-    if unknown or not kinds:
-        raise ValueError(f"experiment.controllers: unknown {unknown}; allowed: {sorted(CONTROLLERS)} (at least one)")
-    benches = OmegaConf.to_container(exp.benchmarks, resolve=True)
-    composed = {}
-    for name, spec in benches.items():
-        spec = dict(spec or {})
-        bad = sorted(set(spec) - BENCHMARK_KEYS)
+    def __init__(self, cfg: DictConfig, network: InverseModel | None = None) -> None:
+        super().__init__(cfg, network)
+        exp = cfg.experiment
+        names, options = list(exp.controllers), group_options("controller")
+        unknown = sorted(set(names) - set(options))
+        if unknown or not names:
+            raise ValueError(f"experiment.controllers: unknown {unknown}; allowed: {options} (at least one)")
+        self.settings = OmegaConf.to_container(exp.controller_settings, resolve=True) or {}
+        bad = sorted(set(self.settings) - set(options))
         if bad:
-            raise ValueError(f"experiment.benchmarks.{name}: unknown key(s) {bad}; allowed: {sorted(BENCHMARK_KEYS)}")
-        if name not in ("fig3", "arm_grasp"):
-            raise ValueError(f"experiment.benchmarks: {name!r} is not supported; allowed: fig3, arm_grasp")
-        composed[name] = compose_benchmark(cfg, name, list(spec.get("overrides", [])))
-        gain = float(composed[name].controller.gain)
-        if name == "arm_grasp":
-            gs = build_grasp(composed[name], cases=[Case(name=k, model="network", gain=gain) for k in kinds])
-            _, model = gs.episode()
-            for kind in kinds:
-                make(composed[name], kind, model, gs.gains, gs.plant)
-        else:
-            setup = _with_cases(copy.deepcopy(composed[name]), {"check": {"model": "network"}})
-            for kind in kinds:
-                make(composed[name], kind, setup.model, [gain], setup.plant)
-    fel = OmegaConf.to_container(exp.fel, resolve=True) if exp.get("fel") else None
-    if fel is not None:
-        bad = sorted(set(fel) - FEL_KEYS)
-        if bad:
-            raise ValueError(f"experiment.fel: unknown key(s) {bad}; allowed: {sorted(FEL_KEYS)}")
-        if fel.get("benchmark", "fig3") != "fig3" or "fig3" not in composed:
+            raise ValueError(f"experiment.controller_settings: unknown controller(s) {bad}; allowed: {options}")
+        self.experiments: dict[str, Experiment] = {}
+        self.prepared: dict[str, PreparedBenchmark] = {}
+        for name, spec in (OmegaConf.to_container(exp.benchmarks, resolve=True) or {}).items():
+            spec = spec or {}
+            bad = sorted(set(spec) - {"overrides"})
+            if bad or not isinstance(spec.get("overrides", []), list):
+                raise ValueError(
+                    f"experiment.benchmarks.{name}: unknown key(s) {bad}; allowed: overrides (a list of key=value)"
+                )
+            experiment = self._benchmark_experiment(cfg, str(name), [str(o) for o in spec.get("overrides", [])])
+            contenders = [Contender(n, self._controller(experiment.cfg, n)) for n in names]
+            self.prepared[str(name)] = self._prepare(str(name), experiment, contenders)
+        self.learned: PreparedBenchmark | None = None
+        self.nets: list[InverseModel] = []
+        if exp.fel.controllers:
+            self._prepare_learned(exp.fel)
+
+    # ------------------------------------------------------------------------------ building
+    def _benchmark_experiment(self, cfg: DictConfig, name: str, overrides: list[str]) -> Experiment:
+        shipped = group_options("experiment")
+        if name not in shipped:
             raise ValueError(
-                f"experiment.fel.benchmark={fel.get('benchmark')!r}: allowed fig3 (in experiment.benchmarks)"
+                f"experiment.benchmarks: {name!r} is not a benchmark; allowed: the shipped experiments {shipped}"
             )
-        if "network" not in fel:
+        composed = compose_benchmark(cfg, name, overrides)
+        cls = experiment_class(composed)
+        if not callable(getattr(cls, "benchmark", None)):  # checked before it is built (compare in compare)
+            raise ValueError(
+                f"experiment.benchmarks.{name}: experiment={name} ({cls.__name__}) cannot run a set of "
+                f"controllers; allowed: experiments of {benchmark_classes()}"
+            )
+        experiment = self.experiments[name] = make_experiment(composed)
+        return experiment
+
+    def _controller(self, bench: DictConfig, name: str) -> DictConfig:
+        return controller_config(bench, name, self.settings.get(name))
+
+    @staticmethod
+    def _prepare(name: str, experiment: Experiment, contenders: list[Contender], reference=None):  # noqa: ANN001, ANN205
+        try:
+            return experiment.benchmark(contenders, reference=reference)
+        except ValueError as exc:
+            raise ValueError(f"experiment.benchmarks.{name}: {exc}") from exc
+
+    def _prepare_learned(self, spec: DictConfig) -> None:
+        options = group_options("controller")
+        if spec.benchmark not in self.experiments:
+            raise ValueError(
+                f"experiment.fel.benchmark={spec.benchmark!r}: allowed one of experiment.benchmarks "
+                f"{list(self.experiments)}"
+            )
+        unknown = sorted(set(spec.controllers) - set(options)) + ([] if spec.reference in options else [spec.reference])
+        if unknown:
+            raise ValueError(f"experiment.fel: unknown controller(s) {unknown}; allowed: {options}")
+        node = OmegaConf.create(OmegaConf.to_container(spec.network, resolve=True))
+        if "_target_" not in node or not is_learned(node):
             raise ValueError("experiment.fel.network: needs a learned network config (_target_: ...)")
-    return Comparison(kinds, composed, fel)
+        experiment = self.experiments[spec.benchmark]
+        bench = experiment.cfg
+        device, dtype = runtime(bench)
+        nominal = build_plant(bench, device, dtype)
+        low = list(spec.region_low if spec.region_low is not None else bench.task.region_low)
+        high = list(spec.region_high if spec.region_high is not None else bench.task.region_high)
+        for _ in spec.controllers:  # each controller its own copy of the network
+            net = instantiate_checked(
+                node, "experiment.fel.network", n=nominal.n, m=nominal.m, region_low=low, region_high=high
+            )
+            self.nets.append(net.to(device=device, dtype=dtype))
+        contenders = [
+            Contender(f"{n}_{spec.label}", self._controller(bench, n), model=net)
+            for n, net in zip(spec.controllers, self.nets)
+        ]
+        self.region = (low, high)
+        self.learned = self._prepare(spec.benchmark, experiment, contenders, self._controller(bench, spec.reference))
+
+    # ------------------------------------------------------------------------------ running
+    def _pretrain(self, ctx: RunContext) -> None:
+        """Fit every learned network offline to the benchmark's model on random states of the region."""
+        spec = ctx.cfg.experiment.fel
+        experiment = self.experiments[spec.benchmark]
+        model, (device, dtype) = experiment.network, runtime(experiment.cfg)
+        gen = ctx.generator()
+        lo, hi = (torch.as_tensor(x, dtype=dtype) for x in self.region)
+        q = lo + (hi - lo) * torch.rand(int(spec.pretrain_samples), lo.shape[0], generator=gen, dtype=dtype)
+        qdot = float(spec.pretrain_qdot) * (2 * torch.rand(q.shape, generator=gen, dtype=dtype) - 1)
+        q, qdot = q.to(device), qdot.to(device)  # drawn on the CPU (the generator), used on the device
+        with torch.no_grad():
+            target = model(q, qdot)
+            for net in self.nets:
+                net.update(q, qdot, target)
+
+    def run(self, ctx: RunContext) -> dict:
+        start = time.perf_counter()
+        table: list[dict] = []
+        curves: dict[str, dict[str, tuple]] = {}
+        plants: dict[str, object] = {}
+
+        def add(name: str, out: BenchmarkRun) -> None:
+            table.extend(out.rows)
+            curves.setdefault(name, {}).update(out.curves)
+            plants[name] = out.plant
+
+        for name, prepared in self.prepared.items():
+            t0 = time.perf_counter()
+            add(name, prepared.run(ctx.generator()))
+            log.info("benchmark %s: %.1f s", name, time.perf_counter() - t0)
+        if self.learned is not None:
+            self._pretrain(ctx)
+            out = self.learned.run(ctx.generator())
+            for row, net in zip(out.rows, self.nets):
+                stats = getattr(self.learned.controllers[row["controller"]], "stats", None) or {}
+                if "u_fb_norm" in stats:  # a controller that learns from its feedback command (FEL)
+                    row["u_fb_norm_end"] = clean(stats["u_fb_norm"])
+                    row["fel_updates"] = int(getattr(net, "updates", torch.tensor(0)))
+            add(str(ctx.cfg.experiment.fel.benchmark), out)
+        metrics = {
+            "experiment": str(ctx.cfg.experiment.name),
+            "table": table,
+            "columns": dict(COLUMNS),
+            "wall_s": round(time.perf_counter() - start, 3),
+        }
+        text = format_table(table)
+        ctx.text_file("compare.md", text)
+        for r in table:
+            tag = f"compare/{r['benchmark']}/{r['controller']}"
+            for p, e in enumerate(r["phase_end_error"]):
+                if e is not None:
+                    ctx.logger.record(f"{tag}/phase{p + 1}_end_error", e)
+            if r["peak_deviation"] is not None:
+                ctx.logger.record(f"{tag}/peak_deviation", r["peak_deviation"])
+            ctx.logger.record(f"{tag}/diverged", r["diverged"])
+        ctx.logger.dump(0)
+        if ctx.wants_figures:
+            ctx.figure("compare", compare_figure(curves, plants), tag="figures/compare")
+        log.info("\n%s", text)
+        return metrics
+
+    def objects(self) -> dict[str, Any]:
+        return {"experiment": self, "benchmarks": self.experiments, "prepared": self.prepared, "nets": self.nets}
 
 
-def run(cfg: DictConfig, out_dir: Path) -> dict:
-    """Run every benchmark with every controller; writes metrics.json (``table``), compare.png, compare.md,
-    TensorBoard and config.yaml."""
-    out_dir = Path(out_dir)
-    exp = cfg.experiment
-    comparison = prepare(cfg)  # compose, build and validate everything before anything runs
-    kinds, composed, fel = comparison.kinds, comparison.composed, comparison.fel
-    start = time.perf_counter()
-    table, curves = [], {}
-    for name, bench in composed.items():
-        t0 = time.perf_counter()
-        if name == "arm_grasp":
-            rows, results = run_arm_benchmark(cfg, name, bench, kinds)
-        else:
-            rows, results = run_tracking_benchmark(cfg, name, bench, kinds)
-        table += rows
-        curves[name] = results
-        log.info("benchmark %s: %.1f s", name, time.perf_counter() - t0)
-    if fel is not None:
-        name = fel.get("benchmark", "fig3")
-        rows, results = fel_rows(cfg, name, copy.deepcopy(composed[name]), fel)
-        table += rows
-        curves[name].update(results)
-    metrics = {
-        "experiment": str(exp.name),
-        "table": table,
-        "columns": {
-            "phase_end_error": "max |error| over the components at the end of each phase (% of the set-point "
-            "for fig3, rad for arm_grasp)",
-            "settle_time_s": "per phase, from the phase start: |error| stays below the benchmark's threshold "
-            "(fig3: 2 % per component; arm: 0.02 rad max over joints); null = not settled",
-            "peak_deviation": "max over time of the deviation from the exact-model twin (fig3: whole run, %; "
-            "arm: while holding, rad)",
-            "peak_deviation_after_release": "arm: max deviation after the release (rad)",
-        },
-        "wall_s": round(time.perf_counter() - start, 3),
-    }
-    out_dir.mkdir(parents=True, exist_ok=True)
-    text = format_table(table)
-    (out_dir / "compare.md").write_text(text + "\n")
-    (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-    logger = RunLogger(out_dir / "tensorboard", enabled=bool(cfg.output.tensorboard))
-    logger.text("config", "```yaml\n" + OmegaConf.to_yaml(cfg, resolve=True) + "\n```")
-    logger.text("compare/table", text)
-    for r in table:
-        tag = f"compare/{r['benchmark']}/{r['controller']}"
-        for p, e in enumerate(r["phase_end_error"]):
-            if e is not None:
-                logger.record(f"{tag}/phase{p + 1}_end_error", e)
-        if r["peak_deviation"] is not None:
-            logger.record(f"{tag}/peak_deviation", r["peak_deviation"])
-        logger.record(f"{tag}/diverged", r["diverged"])
-    if bool(cfg.output.figure) or logger.enabled:
-        fig = compare_figure(curves, composed)
-        logger.figure("figures/compare", fig)
-        if bool(cfg.output.figure):
-            fig.savefig(out_dir / "compare.png", dpi=110)
-        plt.close(fig)
-    logger.dump(0)
-    logger.close()
-    write_json(out_dir / "metrics.json", metrics)
-    log.info("\n%s", text)
-    return metrics
-
-
-def compare_figure(curves: dict[str, dict[str, tuple]], composed: dict[str, DictConfig]) -> plt.Figure:
+def compare_figure(curves: dict[str, dict[str, tuple]], plants: dict[str, object]) -> plt.Figure:
     """Per benchmark: one state under each controller (solid) and with the exact model (dashed) — the
     first state of a first-order plant (c1 for the bioreactor, as in the paper's Fig. 3), the joint
     angle where the first controller deviates most from its reference on a mechanical plant."""
@@ -408,21 +278,19 @@ def compare_figure(curves: dict[str, dict[str, tuple]], composed: dict[str, Dict
     for ax, (name, runs) in zip(axes[0], curves.items()):
         r0, i0, ref0 = next(iter(runs.values()))
         t = r0.t.cpu().numpy()
-        plant_obj = instantiate_checked(composed[name].plant, "plant")
+        plant = plants[name]
         j = 0
-        if getattr(plant_obj, "free_index", None) is not None and not bool(r0.diverged[i0]):
-            k = plant_obj.n - len(plant_obj.free_index)
+        if isinstance(plant, MechanicalPlant) and not bool(r0.diverged[i0]):
+            k = plant.n - len(plant.free_index)
             j = int((r0.q[:, i0, :k] - r0.q[:, ref0, :k]).abs().amax(0).argmax())
         ax.plot(t, r0.q[:, ref0, j].cpu().numpy(), "k--", lw=1.0, label="exact model")
-        for kind, (r, i, _) in runs.items():
+        for label, (r, i, _) in runs.items():
             dead = bool(r.diverged[i])
             end = int((r.t <= float(r.diverged_at_s[i]) + _EPS).sum()) if dead else t.shape[0]
-            ax.plot(t[:end], r.q[:end, i, j].cpu().numpy(), lw=1.0, label=kind + (" (diverged)" if dead else ""))
-        plant = composed[name].plant._target_.rsplit(".", 1)[-1]
-        names = plant_obj.state_names
-        ax.set_title(f"{name} ({plant})")
+            ax.plot(t[:end], r.q[:end, i, j].cpu().numpy(), lw=1.0, label=label + (" (diverged)" if dead else ""))
+        ax.set_title(f"{name} ({type(plant).__name__})")
         ax.set_xlabel("time (s)")
-        ax.set_ylabel(names[j])
+        ax.set_ylabel(plant.state_names[j])
         ax.legend(fontsize=7)
     fig.tight_layout()
     return fig

@@ -12,11 +12,11 @@ from omegaconf import MISSING
 
 import sdsnet
 from sdsnet.models.base import InverseModel
+from sdsnet.run.builders import CaseSpec, Setup, build, simulate
 from sdsnet.run.context import RunContext
 from sdsnet.run.experiment import Experiment
 from sdsnet.run.figures import tracking_figure
 from sdsnet.run.metrics import case_metrics, format_table
-from sdsnet.run.builders import CaseSpec, Setup, build, simulate
 from sdsnet.sim.rollout import RolloutResult
 
 log = logging.getLogger("sdsnet")
@@ -129,3 +129,29 @@ class Tracking(Experiment):
 
     def objects(self) -> dict[str, Any]:
         return {"experiment": self, "setup": self.setup, "network": self.setup.network}
+
+    def benchmark(self, contenders: list, reference=None):  # noqa: ANN001, ANN201 - DictConfig, PreparedBenchmark
+        """Every contender (``sdsnet.run.benchmark.Contender``) on this protocol and model beside its
+        reference on the exact model — its own twin, or the shared ``reference`` controller — in one
+        batched rollout (a ``PreparedBenchmark``: built and validated, nothing runs here)."""
+        from omegaconf import open_dict
+
+        from sdsnet.run.benchmark import PreparedBenchmark, controller_bank, pairs, tracking_row, with_bank
+
+        labels = [c.label for c in contenders]
+        refs = ["reference"] if reference is not None else [f"{label}_exact" for label in labels]
+        if not labels or len(set(labels + refs)) != len(labels) + len(refs):
+            raise ValueError(f"benchmark: contenders {labels} must be one or more distinct names (not {refs})")
+        cfg = self.cfg.copy()
+        with open_dict(cfg):
+            cases = {n: CaseSpec(model="network") for n in labels}
+            cfg.experiment.cases = {**cases, **{n: CaseSpec(model="exact") for n in refs}}
+        setup = build(cfg, network=self.network)
+        bank, by_label = controller_bank(contenders, setup.model, float(cfg.sim.control_dt), setup.plant, reference)
+        layout = pairs(len(labels), reference is not None)
+        name = str(cfg.experiment.name)
+
+        def table(result: RolloutResult) -> list[dict]:
+            return [tracking_row(result, i, r, name, label) for label, (i, r) in zip(labels, layout)]
+
+        return PreparedBenchmark(cfg, with_bank(setup, bank), labels, layout, table, by_label)

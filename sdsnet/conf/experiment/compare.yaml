@@ -1,25 +1,31 @@
 # @package _global_
 # SDS beside its comparison controllers (SPEC §2.5, §4.1, §4.7): same plant, model, speed field and
 # Λ·Δt_c = 0.5 — static inverse, SDS, PI on the integrated speed-field error, first-order DOB,
-# time-delay control — on experiment=fig3 (bioreactor, model γ/1.13, Λ = 1) and experiment=arm_grasp
-# (2 kg payload unknown to the model, Λ = 50); FEL beside SDS with a learned RBF network (fitted
-# offline to the approximate bioreactor model). Each benchmark is the shipped experiment config.
+# time-delay control (conf/controller/<name>.yaml, Λ = the benchmark's task.gain) — on
+# experiment=fig3 (bioreactor, model γ/1.13, Λ = 1) and experiment=arm_grasp (2 kg payload unknown
+# to the model, Λ = 50); FEL (conf/controller/fel.yaml) beside SDS with a learned RBF network
+# (fitted offline to the approximate bioreactor model). Each benchmark is the shipped experiment
+# config, run by its own experiment class (the same protocol, noise and perturbation events).
 # Run: python scripts/train.py experiment=compare
+defaults:
+  - /schema/experiment@experiment: compare
+
 experiment:
   name: compare
-  runner: sdsnet.run.compare.run
-  controllers: [static, sds, pi, dob, tdc]
-  benchmarks:                   # name -> overrides applied to that experiment's config
+  controllers: [static, sds, pi, dob, tdc]   # options of conf/controller/
+  controller_settings: {}       # name -> keys over its conf/controller/<name>.yaml, e.g. {fel: {feedback_gain: 0.5}}
+  benchmarks:                   # shipped experiment -> overrides applied to its config
     fig3:
-      overrides: [controller.gain=1.0]       # Λ·Δt_c = 0.5 at Δt_c = 0.5 s
+      overrides: [task.gain=1.0]     # Λ·Δt_c = 0.5 at Δt_c = 0.5 s
     arm_grasp:
-      overrides: [controller.gain=50.0]      # Λ·Δt_c = 0.5 at Δt_c = 0.01 s
-  fel:                          # feedback-error learning with a learned network (null: skip)
+      overrides: [task.gain=50.0]    # Λ·Δt_c = 0.5 at Δt_c = 0.01 s
+  fel:                          # controllers with a learned network (controllers: [] to skip)
     benchmark: fig3
-    feedback_gain: 1.0          # K = k · ∂p_θ/∂q̇ at the start (a proportional feedback at rate k, 1/s)
-    learn_every: 10             # one network update per 10 control instants (their pairs as a batch)
-    region_low: [0.05, 0.55]    # operating region of the network (c1, c2), as experiment=learn_bioreactor
-    region_high: [0.35, 0.95]
+    controllers: [sds, fel]     # each with its own copy of the network: rows sds_learned_rbf, fel_learned_rbf
+    reference: sds              # ... compared with SDS on the exact model
+    label: learned_rbf
+    region_low: null            # operating region of the network: null = the benchmark's task (bioreactor:
+    region_high: null           # [0.05, 0.55] .. [0.35, 0.95], as experiment=learn_bioreactor)
     pretrain_samples: 4000      # offline fit to the approximate model over the region
     pretrain_qdot: 0.05         # |q̇| range of the fit
     network:
