@@ -16,6 +16,8 @@ from hydra.core.config_store import ConfigStore
 MODULES = (
     "sdsnet.run.tracking",
     "sdsnet.run.online",
+    "sdsnet.run.arm_grasp",
+    "sdsnet.run.compare",
     "sdsnet.run.sp_arm",
     "sdsnet.run.gain_study",
     "sdsnet.run.noise_study",
