@@ -13,7 +13,7 @@ from omegaconf import DictConfig
 
 REPO = Path(__file__).resolve().parents[1]
 CONF_DIR = REPO / "sdsnet" / "conf"
-GROUPS = ("plant", "network", "controller", "perturbation", "experiment")
+GROUPS = ("plant", "network", "controller", "perturbation", "experiment", "task")
 
 
 def group_options(group: str) -> list[str]:
@@ -55,7 +55,7 @@ def compose_cfg(
     ov = quiet(overrides, outputs=outputs)
     if tmp_path is not None:
         ov.append(f"hydra.run.dir={tmp_path}")
-    with hydra.initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+    with hydra.initialize_config_module(config_module="sdsnet.conf", version_base="1.3"):
         return hydra.compose(config_name, overrides=ov)
 
 

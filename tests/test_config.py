@@ -6,51 +6,52 @@ import hydra
 import omegaconf
 import pytest
 import torch
-from conftest import CONFIG_OPTIONS, EXPERIMENTS, compose_cfg
+from conftest import CONFIG_OPTIONS, EXPERIMENTS, GROUPS, compose_cfg
 from hydra.utils import get_class
 
-from sdsnet.run import prepare
-from sdsnet.run.setup import Setup, is_learned
+from sdsnet.run import Experiment, prepare
+from sdsnet.run.builders import Setup, build, is_learned
 
 DEFAULT_EXPERIMENT = "fig3"
 LEARNING_EXPERIMENT = "learn_bioreactor"
 
 
-def _experiment_for(group: str, option: str) -> str:
-    """An experiment that fits ``group=option``: the experiment itself, or for a plant option the
-    first shipped experiment whose own plant is that plant (the experiments' set-points, cases and
-    perturbations are written for one plant); the default experiment otherwise."""
+def _experiment_for(group: str, option: str) -> list[str]:
+    """Overrides that make ``group=option`` meaningful: the experiment itself; for a plant, the
+    plant-agnostic main job (it learns on any plant); for a learned network, the main job; for a
+    perturbation, an experiment written for a plant it fits; the default experiment otherwise."""
     if group == "experiment":
-        return option
-    if group in ("plant", "perturbation"):  # an experiment written for that plant / perturbation
-        target = compose_cfg([f"{group}={option}"])[group]._target_
-        for exp in [DEFAULT_EXPERIMENT, *EXPERIMENTS]:
-            if compose_cfg([f"experiment={exp}"])[group]._target_ == target:
-                return exp
-        if group == "plant":
-            pytest.fail(f"no shipped experiment uses plant={option}")
+        return []
+    if group in ("plant", "task"):  # task=<plant> comes with plant=<plant>
+        return [f"experiment={LEARNING_EXPERIMENT}", "network=rbf", f"plant={option}"]
+    if group == "perturbation":  # an experiment written for that perturbation
+        return ["experiment=" + {"payload": "arm_grasp", "task": LEARNING_EXPERIMENT, "none": "robustness"}.get(
+            option, DEFAULT_EXPERIMENT)]  # fmt: skip
     if group == "network" and is_learned(compose_cfg([f"network={option}"]).network):
-        return LEARNING_EXPERIMENT  # a learned network needs an experiment that learns it
-    return DEFAULT_EXPERIMENT
+        return [f"experiment={LEARNING_EXPERIMENT}"]  # a learned network needs an experiment that learns it
+    if group == "controller" and option == "fel":
+        return ["experiment=compare"]  # FEL needs a learned network: the comparison builds it with one
+    return [f"experiment={DEFAULT_EXPERIMENT}"]
 
 
 def test_options_discovered():
     groups = {g for g, _ in CONFIG_OPTIONS}
-    assert groups == {"plant", "network", "controller", "perturbation", "experiment"}
-    assert {"fig3", "fig3_clipped", "gain_limit", "linear_step"} <= set(EXPERIMENTS)
+    assert groups == set(GROUPS)
+    assert {"fig3", "fig3_clipped", "gain_limit", "linear_step", "learn"} <= set(EXPERIMENTS)
 
 
 def test_every_option_composes_and_builds(group_option):
     group, option = group_option
-    experiment = _experiment_for(group, option)
-    overrides = [f"experiment={experiment}"] if group != "experiment" else []
-    overrides.append(f"{group}={option}")
+    overrides = [*_experiment_for(group, option), f"{group}={option}"]
     cfg = compose_cfg(overrides)
     prepared = prepare(cfg)  # everything the experiment would run, built and validated
-    assert prepared is not None
-    if not isinstance(prepared, Setup):  # an experiment with its own runner
+    assert isinstance(prepared, Experiment)
+    assert prepared.cfg.experiment.name == cfg.experiment.name
+    setup = getattr(prepared, "setup", None)
+    if setup is None and "cases" in cfg.experiment and "q0" in cfg.experiment:  # the evaluation protocol
+        setup = build(prepared.cfg, network=getattr(prepared, "network", None))
+    if not isinstance(setup, Setup):  # an analysis or planner: built and validated above, no tracking setup
         return
-    setup = prepared
     # the built objects are the configured ones, one episode per case
     assert isinstance(setup.nominal, get_class(cfg.plant._target_))
     assert isinstance(setup.controller, get_class(cfg.controller._target_))

@@ -8,8 +8,7 @@ import pytest
 import torch
 from conftest import compose_cfg, load_metrics
 
-from sdsnet.run import CheckpointError, train
-from sdsnet.run.online import make_learner
+from sdsnet.run import CheckpointError, prepare, train
 
 SMALL = [
     "experiment=learn_bioreactor",
@@ -27,9 +26,9 @@ def test_learning_loop_learns_and_sds_compensates(tmp_path):
     """After a short online run the learned model is far better than before (probe error), SDS
     with it reaches |e_c1| < 1 % at each phase end on the γ × 1.13 plant, static control does not."""
     cfg = compose_cfg(SMALL, tmp_path)
-    before = make_learner(cfg)
+    before = prepare(cfg).learner
     err0 = before.probe.measure(before.network)["network_error_rel"]
-    metrics = train(cfg, tmp_path)
+    metrics, _ = train(cfg, tmp_path)
     assert err0 == pytest.approx(1.0, abs=1e-9)  # an untrained model predicts u = 0
     assert metrics["learning"]["network_error_rel"] < 0.6 * err0
     fb = metrics["runs"]["learned_feedback"]["phase_end_error_pct"]
@@ -45,10 +44,10 @@ def test_learning_loop_learns_and_sds_compensates(tmp_path):
 
 
 def test_resume_gives_the_uninterrupted_result(tmp_path):
-    full = train(compose_cfg(SMALL, tmp_path / "full"), tmp_path / "full")
+    full, _ = train(compose_cfg(SMALL, tmp_path / "full"), tmp_path / "full")
     part_cfg = compose_cfg([*SMALL, "experiment.train.episodes=2"], tmp_path / "part")
     train(part_cfg, tmp_path / "part")
-    resumed = train(
+    resumed, _ = train(
         compose_cfg([*SMALL, f"resume={tmp_path / 'part' / 'checkpoint.pt'}"], tmp_path / "res"), tmp_path / "res"
     )
     assert resumed["runs"] == full["runs"]

@@ -10,6 +10,7 @@ from conftest import assert_no_nan, compose_cfg, load_metrics
 from omegaconf import OmegaConf, open_dict
 
 from sdsnet.run import train
+from sdsnet.run.builders import CaseSpec
 
 PP = 0.5  # tolerance on the SPEC §1.6 phase-end errors: 0.5 percentage points (SPEC rounds to 0.1)
 SETTLE_TOL = 0.5  # tolerance on settle times (s): one control interval
@@ -18,7 +19,7 @@ SETTLE_TOL = 0.5  # tolerance on settle times (s): one control interval
 def _run(tmp_path_factory, name: str, overrides: list[str], outputs: bool = False) -> tuple[dict, object]:
     out = tmp_path_factory.mktemp(name)
     cfg = compose_cfg(overrides, out, outputs=outputs)
-    metrics = train(cfg, out)
+    metrics, _ = train(cfg, out)
     return metrics, out
 
 
@@ -41,7 +42,7 @@ def gain_limit(tmp_path_factory):
 def linear_step(tmp_path_factory):
     out = tmp_path_factory.mktemp("linear_step")
     cfg = compose_cfg(["experiment=linear_step"], out)
-    return train(cfg, out), cfg
+    return train(cfg, out)[0], cfg
 
 
 def e(metrics: dict, case: str, phase: int, comp: int) -> float:
@@ -182,8 +183,8 @@ def test_linear_step_feedback(linear_step, case):
 
 
 def _with_cases(cfg, cases: dict):
-    with open_dict(cfg):
-        cfg.experiment.cases = cases
+    with open_dict(cfg):  # experiment.cases is typed by the schema: CaseSpec values
+        cfg.experiment.cases = {name: CaseSpec(**spec) for name, spec in cases.items()}
     return cfg
 
 
@@ -193,29 +194,30 @@ def test_batch_independence(fig3, tmp_path):
     # one case alone
     only = {"approximate_no_feedback": all_cases["approximate_no_feedback"]}
     cfg = _with_cases(compose_cfg(["experiment=fig3"], tmp_path / "one"), only)
-    one = train(cfg, tmp_path / "one")["runs"]
+    one = train(cfg, tmp_path / "one")[0]["runs"]
     assert list(one) == ["approximate_no_feedback"]
     assert one["approximate_no_feedback"] == full["approximate_no_feedback"]
     # the cases in reverse order
     reverse = dict(reversed(list(all_cases.items())))
     cfg = _with_cases(compose_cfg(["experiment=fig3"], tmp_path / "rev"), reverse)
-    rev = train(cfg, tmp_path / "rev")["runs"]
+    rev = train(cfg, tmp_path / "rev")[0]["runs"]
     assert list(rev) == list(reverse)
     for name in all_cases:
         assert rev[name] == full[name], name  # metrics (rounded to 1e-6 in the contract) identical
 
 
 def test_batch_independence_via_overrides(fig3, tmp_path):
-    # the same through the command-line grammar: delete the cases, add one back
+    # the same through the command-line grammar: delete two cases, change the third and set it back
     cfg = compose_cfg(
         [
             "experiment=fig3",
-            "~experiment.cases",
-            "+experiment.cases.approximate_feedback={model: network, feedback: true, perturbed: true}",
+            "~experiment.cases.perfect_feedback",
+            "~experiment.cases.approximate_no_feedback",
+            "experiment.cases.approximate_feedback={model: network, feedback: true, perturbed: true}",
         ],
         tmp_path,
     )
-    runs = train(cfg, tmp_path)["runs"]
+    runs = train(cfg, tmp_path)[0]["runs"]
     assert runs == {"approximate_feedback": fig3[0]["runs"]["approximate_feedback"]}
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from sdsnet import registry
 from sdsnet.models.base import LearnedInverse
 
 
@@ -41,3 +42,6 @@ class PolyInverse(LearnedInverse):
 
     def num_units(self) -> int:
         return self.weight.numel()
+
+
+registry.register("network", PolyInverse)  # so that its checkpoints load (resume) like a shipped network's

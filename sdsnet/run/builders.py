@@ -30,9 +30,9 @@ class CaseSpec:
     model: str = "network"  # exact (analytic inverse of the true plant) | network
     feedback: bool = True  # SDS feedback on (the configured Λ) or off (Λ = 0)
     perturbed: bool = True  # the perturbation's plant changes and events apply
-    gain: Optional[float] = None  # noqa: UP007 - OmegaConf reads the schema's annotations
-    plant_params: Optional[dict[str, Any]] = None  # noqa: UP007 - true-plant parameters (absolute)
-    plant_scale: Optional[dict[str, Any]] = None  # noqa: UP007 - true-plant parameters (× nominal)
+    gain: Optional[float] = None  # noqa: UP007, UP045 - OmegaConf reads the schema's annotations
+    plant_params: Optional[dict[str, Any]] = None  # noqa: UP007, UP045 - true-plant parameters (absolute)
+    plant_scale: Optional[dict[str, Any]] = None  # noqa: UP007, UP045 - true-plant parameters (× nominal)
 
 
 @dataclass

@@ -15,11 +15,12 @@ from typing import Any, ClassVar
 
 from hydra.utils import get_class
 from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf.errors import ConfigKeyError, ValidationError
 
 from sdsnet.models.base import InverseModel
+from sdsnet.run.builders import runtime
 from sdsnet.run.checkpoint import CheckpointError, read_checkpoint, rebuild_network
 from sdsnet.run.context import RunContext
-from sdsnet.run.builders import runtime
 
 log = logging.getLogger("sdsnet")
 
@@ -95,10 +96,24 @@ def apply_smoke(cfg: DictConfig) -> DictConfig:
     return cfg
 
 
+def check_schema(cls: type[Experiment], cfg: DictConfig) -> None:
+    """``cfg.experiment`` against the class's schema: also what the composition could not see (a key
+    added with ``+`` or in code, a node written by hand) fails, naming the key."""
+    try:
+        plain = OmegaConf.create(OmegaConf.to_container(cfg.experiment, resolve=False))  # untyped: every key checked
+        OmegaConf.merge(OmegaConf.structured(cls.schema), plain)
+    except (ValidationError, ConfigKeyError) as exc:
+        key = getattr(exc, "full_key", "") or ""
+        first = str(exc).strip().splitlines()[0]
+        raise ValueError(f"experiment.{key}: {first} (schema {cls.schema.__name__})") from exc
+
+
 def make_experiment(cfg: DictConfig, network: InverseModel | None = None) -> Experiment:
     """Build (and so validate) the configured experiment; nothing runs."""
     cfg = apply_smoke(cfg)
-    return experiment_class(cfg)(cfg, network=network)
+    cls = experiment_class(cfg)
+    check_schema(cls, cfg)
+    return cls(cfg, network=network)
 
 
 prepare = make_experiment

@@ -20,8 +20,8 @@ from sdsnet.integrators import substeps
 from sdsnet.models.analytic import AnalyticInverse
 from sdsnet.models.base import LearnedInverse
 from sdsnet.plants.base import ControlAffinePlant
-from sdsnet.run.context import stream_generator
 from sdsnet.run.builders import build_controller
+from sdsnet.run.context import stream_generator
 
 PAIR_STATES = ("start", "midpoint", "end")
 
@@ -52,8 +52,8 @@ class TrainSettings:
     eval_every: int = 5
     checkpoint_every: int = 5
     grid_points: int = 9
-    probe_low: Optional[list[float]] = None  # noqa: UP007 - OmegaConf reads the schema's annotations
-    probe_high: Optional[list[float]] = None  # noqa: UP007
+    probe_low: Optional[list[float]] = None  # noqa: UP007, UP045 - OmegaConf reads the schema's annotations
+    probe_high: Optional[list[float]] = None  # noqa: UP007, UP045
     progress: bool = True
 
     @classmethod

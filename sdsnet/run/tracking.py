@@ -4,6 +4,7 @@ one batched rollout of a set-point protocol over the experiment's cases."""
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -32,7 +33,9 @@ class TrackingConfig:
     setpoints: list[list[float]] = MISSING  # one set-point per phase
     phase_s: float = MISSING  # seconds per phase
     settle_threshold_pct: float = 2.0  # settle time: |e| stays below this (%)
-    cases: dict[str, CaseSpec] = field(default_factory=dict)  # one episode per case, in one batched rollout
+    # one episode per case, in one batched rollout: name -> CaseSpec keys, checked by parse_cases (a
+    # dict of dataclasses would refuse a case added on the command line, +experiment.cases.x={...})
+    cases: dict[str, Any] = field(default_factory=dict)
     smoke: dict[str, Any] = field(default_factory=lambda: {"phase_s": 5.0})  # debug=smoke budget
 
 
@@ -59,13 +62,24 @@ def case_table(setup: Setup, runs: dict[str, dict]) -> list[dict]:
     return rows
 
 
-def summary(setup: Setup, table: list[dict]) -> dict[str, float | None]:
-    """What a sweeper minimises: the worst |phase-end error| of the first state over the cases that
-    use the configured model with feedback (``None`` if one diverged; all cases if none qualifies)."""
-    chosen = [r for r, c in zip(table, setup.cases) if c.model == "network" and c.feedback] or table
-    worst = [r["max_abs_phase_end_error_pct"] for r in chosen]
-    value = None if any(w is None for w in worst) else max(w[0] for w in worst)
-    return {"worst_phase_end_abs_error_pct": value, "diverged": sum(int(r["diverged"]) for r in table)}
+def _significant(x: float, digits: int = 6) -> float | None:
+    """``x`` to ``digits`` significant digits (a minimiser needs resolution near zero); None if not finite."""
+    return None if not math.isfinite(x) else float(f"{x:.{digits}g}")
+
+
+def summary(setup: Setup, result: RolloutResult, table: list[dict]) -> dict[str, float | int | None]:
+    """What a sweeper minimises (``optimized_metric``): over the cases that use the configured model
+    with feedback (all cases if none does), the worst |phase-end error| of the first state and the
+    worst RMS error of the first state, in %, to 6 significant digits; ``None`` if one diverged."""
+    rows = [i for i, c in enumerate(setup.cases) if c.model == "network" and c.feedback] or list(range(len(table)))
+    diverged = bool(result.diverged[rows].any())
+    end = result.phase_end_error_pct[:, rows, 0].abs().max()
+    rms = result.rms_error_pct[rows, 0].max()
+    return {
+        "worst_phase_end_abs_error_pct": None if diverged else _significant(float(end)),
+        "worst_rms_error_pct": None if diverged else _significant(float(rms)),
+        "diverged": sum(int(r["diverged"]) for r in table),
+    }
 
 
 def tracking_outputs(ctx: RunContext, setup: Setup, result: RolloutResult, title: str, step: int = 0) -> dict:
@@ -78,7 +92,7 @@ def tracking_outputs(ctx: RunContext, setup: Setup, result: RolloutResult, title
         "experiment": str(ctx.cfg.experiment.name),
         "runs": runs,
         "table": table,
-        "summary": summary(setup, table),
+        "summary": summary(setup, result, table),
         "env_steps_per_s": round(result.env_steps_per_s, 1),
     }
     logger = ctx.logger

@@ -2,7 +2,7 @@
 # n, m and the region (region_low / region_high) are passed at runtime by the experiment.
 _target_: sdsnet.models.cmac.CMACInverse
 input: affine          # affine: each cell holds u = P q̇ + s | generic: constant cells over (q, q̇)
-seed: 0                # network.generator (hash keys with hashing=true)
+seed: ${seed}          # network.generator (from the run's top-level seed)
 qdot_scale: 0.05       # q̇ normalisation; the generic input covers only ±qdot_scale (pairs beyond are not learnt):
                        # raise it to the data's q̇ range for input=generic (about 0.2 in learn_bioreactor)
 tilings: 16            # C, the generalisation (8–32 typical)

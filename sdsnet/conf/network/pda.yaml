@@ -2,7 +2,7 @@
 # n, m and the region (region_low / region_high) are passed at runtime by the experiment.
 _target_: sdsnet.models.pda.PDAMap
 input: affine              # the local read-out is affine in q̇ (the only kind PDAMap has)
-seed: 0                    # initial prototypes (network.generator)
+seed: ${seed}          # network.generator (from the run's top-level seed)
 units: 150                 # GDL nodes (neural gas), or the most a GNG grows to
 gdl: neural_gas            # neural_gas | gng
 ng_eps: [0.5, 0.005]       # neural-gas step ε, annealed initial -> final (SPEC §4.3)

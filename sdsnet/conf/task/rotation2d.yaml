@@ -16,8 +16,8 @@ controller:
 
 task:
   gain: 10.0
-  region_low: [0.0, 0.0]
-  region_high: [1.0, 1.0]
+  region_low: [0.02, 0.02]
+  region_high: [0.98, 0.98]
   setpoint_low: [0.2, 0.2]
   setpoint_high: [0.8, 0.8]
   start_low: [0.1, 0.1]

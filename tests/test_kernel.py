@@ -1,0 +1,180 @@
+"""The experiment kernel: every experiment through one run context, any plant × any network × any
+perturbation, structured-config schemas, the run directory, hparams, seeds and clear errors."""
+
+from __future__ import annotations
+
+import math
+
+import hydra
+import pytest
+import torch
+from conftest import EXPERIMENTS, assert_no_nan, compose_cfg, group_options, load_metrics
+
+from sdsnet.run import Experiment, metric_value, prepare, train
+from sdsnet.run.context import RunContext, derive_seed
+
+LEARNED = [n for n in group_options("network") if n != "analytic"]
+PLANTS = group_options("plant")
+# one learned network per plant in the default suite (the whole grid is the slow test below)
+ONE_PER_PLANT = {"bioreactor": "rbf", "arm": "mlp", "linear": "llm", "rotation2d": "pda"}
+
+
+def _learn(tmp_path, plant: str, network: str, *extra: str) -> dict:
+    cfg = compose_cfg(["experiment=learn", f"plant={plant}", f"network={network}", "debug=smoke", *extra], tmp_path)
+    metrics, objects = train(cfg, tmp_path)
+    assert isinstance(objects["experiment"], Experiment)
+    return metrics
+
+
+def _check_learned(metrics: dict, tmp_path, n_states: int) -> None:
+    assert_no_nan(load_metrics(tmp_path / "metrics.json"))
+    assert set(metrics["runs"]) == {"learned_feedback", "learned_no_feedback", "exact_feedback"}
+    assert metrics["learning"]["control_steps"] > 0
+    for run in metrics["runs"].values():
+        assert len(run["phase_end_error_pct"]) == 2 and all(len(p) == n_states for p in run["phase_end_error_pct"])
+    assert (tmp_path / "checkpoint.pt").is_file()
+
+
+@pytest.mark.parametrize("plant", PLANTS)
+def test_any_plant_learns_and_evaluates(tmp_path, plant):
+    """``train.py plant=P network=N`` learns online on P and runs P's evaluation protocol under P's
+    evaluation perturbation (debug=smoke budget); the checkpoint evaluates again."""
+    metrics = _learn(tmp_path / "run", plant, ONE_PER_PLANT[plant])
+    n = {"arm": 4}.get(plant, 2)
+    _check_learned(metrics, tmp_path / "run", n)
+    from sdsnet.run import evaluate
+
+    cfg = compose_cfg([f"checkpoint={tmp_path / 'run' / 'checkpoint.pt'}", f"plant={plant}", "experiment=learn",
+                       "debug=smoke"], tmp_path / "eval", config_name="evaluate")  # fmt: skip
+    again, _ = evaluate(cfg, tmp_path / "eval")
+    assert again["runs"]["learned_feedback"] == metrics["runs"]["learned_feedback"]
+
+
+def test_arm_learns_with_payload_and_mismatch_everywhere(tmp_path):
+    _learn(tmp_path / "payload", "arm", "rbf", "perturbation=payload")
+    for plant in ("bioreactor", "linear"):
+        _learn(tmp_path / plant, plant, "cmac", "perturbation=mismatch")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("plant", PLANTS)
+@pytest.mark.parametrize("network", LEARNED)
+def test_plant_network_grid(tmp_path, plant, network):
+    metrics = _learn(tmp_path, plant, network)
+    _check_learned(metrics, tmp_path, {"arm": 4}.get(plant, 2))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
+def test_every_experiment_runs_with_smoke_budget(tmp_path, experiment):
+    cfg = compose_cfg([f"experiment={experiment}", "debug=smoke"], tmp_path)
+    metrics, _ = train(cfg, tmp_path)
+    assert metrics["experiment"] == cfg.experiment.name
+    assert_no_nan(load_metrics(tmp_path / "metrics.json"))
+
+
+def test_payload_on_the_bioreactor_is_one_line_naming_both_groups():
+    cfg = compose_cfg(["experiment=learn", "perturbation=payload"])
+    with pytest.raises(ValueError) as info:
+        prepare(cfg)
+    msg = str(info.value)
+    assert "perturbation=payload" in msg and "plant=bioreactor" in msg and "\n" not in msg
+
+
+def test_a_learned_network_on_a_tracking_experiment_says_learn_it_first():
+    with pytest.raises(ValueError, match=r"learn it first .*experiment=learn_bioreactor network=rbf"):
+        prepare(compose_cfg(["experiment=fig3", "network=rbf"]))
+
+
+@pytest.mark.parametrize("seed", ["-1", "1.5", "true"])
+def test_bad_seed_is_refused(seed):
+    with pytest.raises(ValueError, match="seed="):
+        prepare(compose_cfg(["experiment=fig3", f"seed={seed}"]))
+
+
+def test_gain_that_is_not_a_number_names_the_key():
+    with pytest.raises(ValueError, match=r"controller\.gain='abc'"):
+        prepare(compose_cfg(["experiment=fig3", "controller.gain=abc"]))
+
+
+def test_schema_rejects_unknown_key_and_wrong_type_at_compose():
+    with pytest.raises(hydra.errors.ConfigCompositionException):
+        compose_cfg(["experiment=fig3", "experiment.bogus=1"])
+    with pytest.raises(ValueError, match=r"experiment\.bogus"):  # added with '+': refused before anything runs
+        prepare(compose_cfg(["experiment=fig3", "+experiment.bogus=1"]))
+    with pytest.raises(hydra.errors.ConfigCompositionException):
+        compose_cfg(["experiment=fig3", "experiment.phase_s=abc"])
+    with pytest.raises(hydra.errors.ConfigCompositionException):
+        compose_cfg(["experiment=learn_bioreactor", "experiment.train.episodez=3"])
+
+
+def test_schema_rejects_a_bad_yaml_file(tmp_path):
+    """A wrong key in a YAML file (not only on the command line) fails at compose time."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    conf = tmp_path / "conf" / "experiment"
+    conf.mkdir(parents=True)
+    (conf / "broken.yaml").write_text(
+        "# @package _global_\ndefaults:\n  - /schema/experiment@experiment: tracking\n"
+        "experiment:\n  name: broken\n  phase_ss: 3.0\n"
+    )
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(tmp_path / "conf"), version_base="1.3"):
+        with pytest.raises(hydra.errors.ConfigCompositionException, match="phase_ss"):
+            compose("experiment/broken")
+
+
+@pytest.mark.parametrize("experiment", ["fig3", "learn_bioreactor"])
+def test_output_checkpoint_false_leaves_no_checkpoint(tmp_path, experiment):
+    cfg = compose_cfg([f"experiment={experiment}", "debug=smoke", "output.checkpoint=false"], tmp_path)
+    train(cfg, tmp_path)
+    assert (tmp_path / "metrics.json").is_file()
+    assert not (tmp_path / "checkpoint.pt").exists()
+    assert not list(tmp_path.glob(".checkpoint.pt.*"))
+
+
+def test_run_directory_tensorboard_hparams_and_figures(tmp_path):
+    """The main job (smoke budget) writes config.yaml, metrics.json, the figures, and TensorBoard
+    with per-control-step evaluation trajectories, every learn() statistic and the hparams plugin."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    cfg = compose_cfg(["debug=smoke", "output.tensorboard=true", "output.figure=true"], tmp_path, outputs=True)
+    metrics, _ = train(cfg, tmp_path)
+    for name in ("config.yaml", "metrics.json", "learn_bioreactor.png", "network.png", "checkpoint.pt"):
+        assert (tmp_path / name).is_file(), name
+    acc = EventAccumulator(str(tmp_path / "tensorboard"), size_guidance={"scalars": 0, "images": 0})
+    acc.Reload()
+    tags = acc.Tags()
+    scalars = set(tags["scalars"])
+    assert "track/error_pct/learned_feedback/c1" in scalars or "eval/error_pct/learned_feedback/c1" in scalars
+    assert {"learn/quantisation_error", "learn/network_error_rel"} <= scalars or "learn/network_error_rel" in scalars
+    assert not any(math.isnan(e.value) for t in scalars for e in acc.Scalars(t))
+    assert "figures/network" in tags["images"] and "figures/tracking" in tags["images"]
+    assert len(acc.Images("figures/network")) >= 2  # one per evaluation: the map growing
+    plugins = acc.PluginTagToContent("hparams") if hasattr(acc, "PluginTagToContent") else {}
+    assert plugins, "the hparams plugin summary is written"
+    assert metric_value(metrics, "summary.worst_phase_end_abs_error_pct") == pytest.approx(
+        metrics["summary"]["worst_phase_end_abs_error_pct"]
+    )
+
+
+def test_metric_value_paths():
+    m = {"summary": {"worst": 0.5, "none": None}, "runs": {"a": {"e": [[1.0, 2.0]]}}}
+    assert metric_value(m, None) is None
+    assert metric_value(m, "summary.worst") == 0.5
+    assert metric_value(m, "runs.a.e.0.1") == 2.0
+    assert metric_value(m, "summary.none") == math.inf  # diverged: the worst value for a minimiser
+    with pytest.raises(ValueError, match="available here"):
+        metric_value(m, "summary.nope")
+
+
+def test_seed_streams_are_derived_and_stable(tmp_path):
+    cfg = compose_cfg(["experiment=fig3", "seed=3"])
+    ctx = RunContext(cfg, tmp_path)
+    a = torch.rand(3, generator=ctx.generator())
+    b = torch.rand(3, generator=torch.Generator().manual_seed(3))
+    assert torch.equal(a, b)  # the main stream is the seed itself (today's numbers)
+    c = torch.rand(3, generator=ctx.generator("other"))
+    assert not torch.equal(a, c)
+    assert derive_seed(3, "other") == derive_seed(3, "other") != derive_seed(4, "other")
