@@ -2,20 +2,24 @@
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
-import hydra
 import pytest
 import torch
 
 from sdsnet.models.base import LearnedInverse
 from sdsnet.models.pda import PDAMap
 from sdsnet.plants.rotation2d import Rotation2D
-from sdsnet.run.checkpoint import load_checkpoint
-from sdsnet.run.pda_obstacles import run as run_pda_obstacles
+from sdsnet.run import evaluate, prepare, train
+from sdsnet.run.checkpoint import read_checkpoint, rebuild_network
+from sdsnet.run.config import compose_config
+from sdsnet.run.pda_obstacles import PdaObstacles, Settings
 
-CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+REPO = Path(__file__).resolve().parents[1]
 F64 = torch.float64
 
 
@@ -409,49 +413,119 @@ def test_rotation2d_dynamics_and_walls():
 
 
 # ------------------------------------------------------------------------------------ the experiment
-def _compose(overrides: list[str]):
-    with hydra.initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return hydra.compose("train", overrides=["experiment=pda_obstacles", "output.tensorboard=false", *overrides])
+def _compose(overrides: list[str], config_name: str = "train"):
+    return compose_config(["experiment=pda_obstacles", "output.tensorboard=false", *overrides], config_name)
 
 
 SMALL = ["network.units=40", "experiment.babbling_steps=10000", "experiment.pairs=40"]
+TINY = ["network.units=20", "experiment.babbling_steps=2000", "experiment.pairs=10", "output.figure=false"]
+PLANNING = (  # the metrics of the planning episodes (evaluate reports them too; learning keys only in a run)
+    "success_rate",
+    "success_rate_no_inhibition",
+    "success_rate_new_obstacle",
+    "success_rate_new_obstacle_unsignalled",
+    "median_steps",
+    "median_path_ratio",
+    "median_steps_no_inhibition",
+    "median_path_ratio_no_inhibition",
+    "pairs",
+    "pairs_crossing_wall",
+    "pairs_new_obstacle",
+    "success_rate_crossing_wall",
+    "inhibited_edges",
+    "blocked_nodes",
+    "units",
+    "edges",
+)
 
 
-def test_pda_obstacles_end_to_end_learns(tmp_path):
-    cfg = _compose(SMALL)
-    metrics = run_pda_obstacles(cfg, tmp_path)
+def test_pda_obstacles_end_to_end_learns_and_the_checkpoint_evaluates(tmp_path):
+    run_dir = tmp_path / "run"
+    metrics, objects = train(_compose(SMALL), run_dir)
     # 40 nodes, 10 000 babbling steps, seed 0: measured 0.875 with the wall's GCs inhibited (0.40 without).
     # Under-trained maps stay below the threshold (measured: 300 steps 0.575, 1000 steps 0.725, 3000 steps
     # 0.70; big cells make some pairs easy), so ≥ 0.8 means the map was learnt
     assert metrics["success_rate"] >= 0.8
     assert metrics["success_rate"] > metrics["success_rate_no_inhibition"]
     assert metrics["units"] == 40 and metrics["edges"] > 40 and metrics["babbling_steps"] == 10000
-    for key in ("success_rate_new_obstacle", "median_steps", "median_path_ratio", "wall_s"):
+    for key in ("success_rate_new_obstacle", "median_steps", "median_path_ratio", "wall_s", "learn_s"):
         assert metrics[key] is None or math.isfinite(metrics[key])
+    assert isinstance(objects["experiment"], PdaObstacles) and objects["network"] is objects["experiment"].network
     for name in ("metrics.json", "config.yaml", "checkpoint.pt", "pda_obstacles.png"):
-        assert (tmp_path / name).is_file(), name
-    ckpt = load_checkpoint(tmp_path / "checkpoint.pt")
-    assert ckpt["model_class"] == "sdsnet.models.pda.PDAMap" and ckpt["controller_state"] == {}
+        assert (run_dir / name).is_file(), name
+    assert json.loads((run_dir / "metrics.json").read_text()) == metrics
+    ckpt = read_checkpoint(run_dir / "checkpoint.pt")
+    assert ckpt["model_class"].endswith(".PDAMap") and ckpt["controller_state"] == {}
+    assert ckpt["network_region"] == [[0.0, 0.0], [1.0, 1.0]]
+    assert ckpt["network_kwargs"] == {"anneal_steps": 10000}
+    assert ckpt["config"]["experiment"]["_target_"] == "sdsnet.run.pda_obstacles.PdaObstacles"
     restored = PDAMap(2, 2, [0.0, 0.0], [1.0, 1.0], units=40)
     restored.load_state_dict(ckpt["model_state"])
     assert restored.num_edges() == metrics["edges"]
+    rebuilt = rebuild_network(ckpt)  # what evaluate does: the class, sizes, region and anneal_steps from the file
+    assert isinstance(rebuilt, PDAMap) and rebuilt.num_edges() == metrics["edges"]
+
+    # evaluate: the saved map plans the same pairs (no babbling) to the same numbers
+    cfg = _compose([*SMALL, f"checkpoint={run_dir / 'checkpoint.pt'}", "output.figure=false"], "evaluate")
+    again, objects = evaluate(cfg, tmp_path / "eval")
+    assert {k: again[k] for k in PLANNING} == {k: metrics[k] for k in PLANNING}
+    assert "babbling_steps" not in again and again["checkpoint"] == str(run_dir / "checkpoint.pt")
+    assert not (tmp_path / "eval" / "checkpoint.pt").exists()
+
+    # the command line without experiment=: the checkpoint's own experiment, with the loaded map
+    out = tmp_path / "cli"
+    cmd = [sys.executable, "scripts/evaluate.py", f"checkpoint={run_dir / 'checkpoint.pt'}", f"hydra.run.dir={out}"]
+    cmd += ["output.tensorboard=false", "output.figure=false"]
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    cli = json.loads((out / "metrics.json").read_text())
+    assert cli["experiment"] == "pda_obstacles"
+    assert {k: cli[k] for k in PLANNING} == {k: metrics[k] for k in PLANNING}
 
 
 def test_pda_obstacles_deterministic_and_validated(tmp_path):
-    tiny = ["network.units=20", "experiment.babbling_steps=2000", "experiment.pairs=10", "output.figure=false"]
-    tiny.append("output.checkpoint=false")
-    a = run_pda_obstacles(_compose(tiny), tmp_path / "a")
-    b = run_pda_obstacles(_compose(tiny), tmp_path / "b")
+    tiny = [*TINY, "output.checkpoint=false"]
+    a, _ = train(_compose(tiny), tmp_path / "a")
+    b, _ = train(_compose(tiny), tmp_path / "b")
     for key in a:
         if key not in ("wall_s", "learn_s"):
             assert a[key] == b[key], key
     for override, key in [
         ("experiment.babbling_steps=0", "experiment.babbling_steps"),
         ("experiment.inhibition=walls", "experiment.inhibition"),
+        ("experiment.readout=field", "experiment.readout"),
         ("experiment.walls=[[0.5,0.4,0.0,0.7]]", "experiment.walls"),
+        ("experiment.new_obstacle=[1.2,1.4,0.2,0.4]", r"experiment.new_obstacle\[0\]"),
         ("experiment.tau=-0.05", "experiment.tau"),
+        ("experiment.margin=0.3", "experiment.margin"),
         ("network.units=1", "network.units"),
+        ("plant=bioreactor", "plant="),
+        ("network=rbf", "network="),
     ]:
         with pytest.raises(ValueError, match=key.replace(".", r"\.")):
-            run_pda_obstacles(_compose([*tiny, override]), tmp_path / "bad")
-    assert not (tmp_path / "bad" / "metrics.json").exists()
+            train(_compose([*tiny, override]), tmp_path / "bad")
+    assert not (tmp_path / "bad").exists()  # refused before the run directory is made
+    with pytest.raises(Exception, match="babbling_steps"):  # the schema: a wrong type fails at compose time
+        _compose([*tiny, "experiment.babbling_steps=many"])
+    with pytest.raises(Exception, match="wals"):  # ... and so does an unknown key
+        _compose([*tiny, "experiment.wals=[]"])
+
+
+def test_pda_obstacles_schema_and_smoke_budget(tmp_path):
+    cfg = _compose(["debug=smoke", "network.units=20"])
+    experiment = prepare(cfg)  # built and validated, nothing run
+    assert isinstance(experiment, PdaObstacles) and isinstance(experiment.settings, Settings)
+    s = experiment.settings
+    assert (s.babbling_steps, s.pairs) == (2000, 10)  # experiment.smoke
+    assert s.walls == [(0.48, 0.52, 0.0, 0.7)] and s.new_obstacle == [(0.64, 0.84, 0.25, 0.55)]
+    assert experiment.network.num_nodes == 20 and not (tmp_path / "smoke").exists()
+    metrics, _ = train(cfg, tmp_path / "smoke")
+    assert metrics["pairs"] == 10 and metrics["babbling_steps"] == 2000
+    assert sorted(p.name for p in (tmp_path / "smoke").iterdir()) == ["checkpoint.pt", "config.yaml", "metrics.json"]
+
+
+def test_pda_obstacles_no_checkpoint_when_disabled(tmp_path):
+    metrics, _ = train(_compose([*TINY, "output.checkpoint=false"]), tmp_path)
+    assert metrics["units"] == 20
+    assert (tmp_path / "metrics.json").is_file() and not (tmp_path / "checkpoint.pt").exists()
+    assert not list(tmp_path.glob("*.pt")) and not list(tmp_path.glob(".checkpoint*"))

@@ -21,6 +21,8 @@ MODULES = (
     "sdsnet.run.sp_arm",
     "sdsnet.run.gain_study",
     "sdsnet.run.noise_study",
+    "sdsnet.run.pda_obstacles",
+    "sdsnet.run.param_efficiency",
 )
 
 _registered = False

@@ -5,10 +5,10 @@
 # nominal bioreactor and is evaluated on the Fig. 3 protocol on the nominal plant.
 defaults:
   - learn_bioreactor
+  - override /schema/experiment@experiment: param_efficiency
 
 experiment:
   name: param_efficiency
-  runner: sdsnet.run.param_efficiency.run
   precision_pct: [1.0, 0.1]     # precisions whose unit counts are compared (max phase-end |e_c1|, %)
   train:
     episodes: 6

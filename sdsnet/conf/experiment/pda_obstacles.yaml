@@ -3,6 +3,7 @@
 # the plant between start/target pairs with the diffusion field computed once per plan, the wall's
 # GCs inhibited; report also no inhibition and a new obstacle added after learning (no retraining).
 defaults:
+  - /schema/experiment@experiment: pda_obstacles
   - override /plant: rotation2d
   - override /network: pda
 
@@ -12,7 +13,6 @@ network:
 
 experiment:
   name: pda_obstacles
-  runner: sdsnet.run.pda_obstacles.run
   # learning: motor babbling
   babbling_steps: 60000        # action–response pairs (samples), SPEC §3.7
   babblers: 64                 # babbling plants in parallel (one batch per round)

@@ -1,0 +1,225 @@
+"""The world of ``pda_obstacles`` (SPEC §3.7): start/target pairs, motor babbling, learning the PDA map
+from the babbling data, batched planning episodes, obstacle inhibition, the per-set summary and the
+figure. Pure functions of the plant, the map and the validated ``experiment`` settings
+(``sdsnet.run.pda_obstacles.Settings``); the experiment (``PdaObstacles``) runs them."""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import torch
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
+from torch import Tensor
+
+from sdsnet.models.pda import PDAMap, segments_meet_boxes
+from sdsnet.plants.rotation2d import Rotation2D
+
+if TYPE_CHECKING:
+    from sdsnet.run.pda_obstacles import Settings
+
+Panel = tuple[str, list, "Tensor | None", dict]  # a figure panel: title, obstacles, inhibited edges, episodes
+
+
+def draw_pairs(plant: Rotation2D, s: Settings, generator: torch.Generator) -> tuple[Tensor, Tensor]:
+    """``pairs`` start/target states ``(P, 2)`` in free space (away from walls, new obstacle and border by ``margin``).
+
+    The first ``round(opposite_fraction · P)`` pairs have start and target on opposite sides of the
+    first wall's centre line ``x = (x0 + x1)/2`` (0.5 without walls); the others are uniform. All
+    pairs are at least ``min_distance`` apart.
+    """
+    line = 0.5 * (s.walls[0][0] + s.walls[0][1]) if s.walls else 0.5
+    forced = round(s.opposite_fraction * s.pairs)
+    starts: list[Tensor] = []
+    targets: list[Tensor] = []
+    count = 0
+    for _ in range(1000):
+        if count >= s.pairs:
+            break
+        a = plant.sample_free(256, generator, margin=s.margin, extra_walls=s.new_obstacle)
+        b = plant.sample_free(256, generator, margin=s.margin, extra_walls=s.new_obstacle)
+        ok = (a - b).norm(dim=-1) >= s.min_distance
+        if count < forced:
+            ok &= (a[:, 0] - line) * (b[:, 0] - line) < 0
+        take = min(s.pairs, forced) - count if count < forced else s.pairs - count
+        starts.append(a[ok][:take])
+        targets.append(b[ok][:take])
+        count += starts[-1].shape[0]
+    if count < s.pairs:
+        raise ValueError(f"experiment.min_distance={s.min_distance} / margin={s.margin}: cannot draw the pairs")
+    return torch.cat(starts), torch.cat(targets)
+
+
+def babble(plant: Rotation2D, s: Settings, generator: torch.Generator) -> dict[str, Tensor]:
+    """Motor babbling: ``babblers`` plants apply uniform random actions in ``[−a, a]^m`` for ``tau`` s each.
+
+    With ``reset_on_contact`` a plant that touched a wall or the border is put back at a random
+    free state (otherwise it sticks to walls and over-samples their surface).
+
+    Returns ``q_from, q_to (S, n)``, ``u (S, m)`` and ``contact (S,)`` for ``S = babbling_steps``
+    samples, in time order (one row per plant per round).
+    """
+    q = plant.sample_free(s.babblers, generator, margin=0.0)
+    rounds = math.ceil(s.babbling_steps / s.babblers)
+    q_from, q_to, actions, contacts = [], [], [], []
+    for _ in range(rounds):
+        u = s.action_scale * (2.0 * torch.rand(s.babblers, plant.m, generator=generator, dtype=plant.dtype) - 1.0)
+        u = u.to(plant.device)
+        nxt, contact = plant.move(q, u, s.tau, s.substeps, return_contact=True)
+        q_from.append(q)
+        q_to.append(nxt)
+        actions.append(u)
+        contacts.append(contact)
+        q = nxt
+        if s.reset_on_contact and bool(contact.any()):
+            fresh = plant.sample_free(s.babblers, generator, margin=0.0)
+            q = torch.where(contact.unsqueeze(-1), fresh, q)
+    cut = s.babbling_steps
+    return {
+        "q_from": torch.cat(q_from)[:cut],
+        "q_to": torch.cat(q_to)[:cut],
+        "u": torch.cat(actions)[:cut],
+        "contact": torch.cat(contacts)[:cut],
+    }
+
+
+def learn_map(network: PDAMap, data: dict[str, Tensor], s: Settings) -> dict[str, float]:
+    """Geometry (GDL + GCs) from every visited state, then the CCs from the contact-free pairs."""
+    q_from = data["q_from"]
+    stats: dict[str, float] = {}
+    for k in range(0, q_from.shape[0], 256):
+        stats = network.learn_geometry(q_from[k : k + 256])
+    free = ~data["contact"]
+    assoc = []
+    for k in range(0, q_from.shape[0], 8192):
+        sl = slice(k, k + 8192)
+        f = free[sl]
+        out = network.learn_controls(q_from[sl][f], data["q_to"][sl][f], data["u"][sl][f], s.tau)
+        assoc.append(out["associated"] * float(f.sum()))
+    stats["associated"] = sum(assoc) / max(1.0, float(free.sum()))
+    stats["contact_fraction"] = float(data["contact"].to(torch.float64).mean())
+    return stats
+
+
+def run_episodes(
+    network: PDAMap,
+    plant: Rotation2D,
+    start: Tensor,
+    target: Tensor,
+    inhibited: Tensor | None,
+    blocked: Tensor | None,
+    s: Settings,
+) -> dict[str, Tensor]:
+    """All pairs as one batch: the field once per plan, then ``plan_action`` → ``plant.move`` until reached.
+
+    Reached: the plant is in the target node's cell or within ``reach_radius`` of the target.
+    Returns per pair ``success``, ``steps``, ``length`` (path length), ``straight`` and the
+    ``path (T+1, P, 2)``.
+    """
+    s_node, t_node = network.winner(start), network.winner(target)
+    field = network.diffusion_field(s_node, t_node, inhibited, blocked)
+
+    def reached(q: Tensor) -> Tensor:
+        return (network.winner(q) == t_node) | ((q - target).norm(dim=-1) <= s.reach_radius)
+
+    q = start.clone()
+    done = reached(q)
+    steps = torch.zeros(q.shape[0], dtype=torch.long, device=q.device)
+    length = torch.zeros(q.shape[0], dtype=q.dtype, device=q.device)
+    path = [q]
+    for _ in range(s.max_steps):
+        if bool(done.all()):
+            break
+        u = network.plan_action(q, field, inhibited, blocked, mode=s.readout)
+        nxt = plant.move(q, u, s.step_s, s.substeps)
+        nxt = torch.where(done.unsqueeze(-1), q, nxt)
+        length += (nxt - q).norm(dim=-1)
+        steps += (~done).long()
+        q = nxt
+        path.append(q)
+        done = done | reached(q)
+    return {
+        "success": done,
+        "steps": steps,
+        "length": length,
+        "straight": (target - start).norm(dim=-1),
+        "path": torch.stack(path),
+    }
+
+
+def segments_cross(start: Tensor, target: Tensor, rects: list) -> Tensor:
+    """``(P,)`` bool: the straight segment start→target meets one of the rectangles ``[x0, x1, y0, y1]``."""
+    boxes = torch.tensor(rects, dtype=start.dtype, device=start.device).reshape(-1, 4)
+    return segments_meet_boxes(start, target, boxes)
+
+
+def inhibition(network: PDAMap, rects: list, mode: str) -> tuple[Tensor | None, Tensor | None]:
+    """What the obstacles ``rects`` inhibit: ``(inhibited edges, None)`` for ``edges``,
+    ``(None, blocked nodes)`` for ``nodes``, ``(None, None)`` for ``none`` or no obstacle."""
+    if mode == "none" or not rects:
+        return None, None
+    if mode == "edges":
+        return network.edges_crossing(rects), None
+    return None, network.nodes_covering(rects)
+
+
+def summary(res: dict[str, Tensor]) -> dict[str, float | int | None]:
+    """Success rate, reached and pair counts, median steps and median path / straight ratio of the reached."""
+    ok = res["success"]
+    count = int(ok.numel())
+    out: dict[str, float | int | None] = {
+        "success_rate": float(ok.to(torch.float64).mean()) if count else None,
+        "reached": int(ok.sum()),
+        "pairs": count,
+        "median_steps": None,
+        "median_path_ratio": None,
+    }
+    if bool(ok.any()):
+        out["median_steps"] = float(res["steps"][ok].to(torch.float64).median())
+        ratio = res["length"][ok] / res["straight"][ok].clamp(min=1e-12)
+        out["median_path_ratio"] = round(float(ratio.median()), 6)
+    return out
+
+
+def obstacles_figure(network: PDAMap, inhibition_mode: str, panels: list[Panel]) -> Figure:
+    """One panel per ``(title, rects, inhibited edges, episodes)``: GDL nodes and GCs (inhibited ones
+    red), the obstacles, and the paths (green reached, red failed)."""
+    fig = Figure(figsize=(5.0 * len(panels), 5.2))
+    nodes = network.nodes_q().detach().cpu()
+    adj = torch.triu(network.adjacency.cpu(), diagonal=1)
+    for k, (title, rects, inhibited, res) in enumerate(panels):
+        ax = fig.add_subplot(1, len(panels), k + 1)
+        inh = inhibited.cpu() if inhibited is not None else torch.zeros_like(adj)
+        ii, jj = adj.nonzero(as_tuple=True)
+        segments = torch.stack((nodes[ii], nodes[jj]), dim=1).numpy()
+        bad = inh[ii, jj].numpy()
+        ax.add_collection(LineCollection(segments[~bad], colors="0.75", linewidths=0.6, zorder=1))
+        ax.add_collection(LineCollection(segments[bad], colors="tab:red", linewidths=1.4, zorder=1))
+        ax.scatter(nodes[:, 0], nodes[:, 1], s=6, color="0.35", zorder=2)
+        for x0, x1, y0, y1 in rects:
+            ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, color="0.2", alpha=0.8, zorder=3))
+        path = res["path"].detach().cpu()
+        for p in range(path.shape[1]):
+            good = bool(res["success"][p])
+            last = int(res["steps"][p]) + 1
+            ax.plot(
+                path[:last, p, 0],
+                path[:last, p, 1],
+                color="tab:green" if good else "tab:red",
+                lw=0.8,
+                alpha=0.7,
+                zorder=4,
+            )
+            ax.plot(path[0, p, 0], path[0, p, 1], "o", ms=2.5, color="tab:blue", zorder=5)
+        rate = float(res["success"].to(torch.float64).mean()) if res["success"].numel() else float("nan")
+        ax.set_title(f"{title}: {int(res['success'].sum())}/{res['success'].numel()} reached ({100 * rate:.0f} %)")
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+    fig.suptitle(f"PDA map: {network.num_nodes} nodes, {network.num_edges()} GCs, inhibition={inhibition_mode}")
+    fig.tight_layout()
+    return fig
