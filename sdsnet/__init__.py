@@ -6,9 +6,9 @@ __version__ = "0.1.0"
 
 # Loaded on first use, so that ``import sdsnet`` stays light (no torch, no Hydra) and free of cycles.
 _LAZY = {
-    "load_checkpoint": ("sdsnet.run.checkpoint", "open_checkpoint"),  # path -> Checkpoint (objects)
-    "load_network": ("sdsnet.run.checkpoint", "load_network"),  # path -> the network, ready to evaluate
-    "Checkpoint": ("sdsnet.run.checkpoint", "Checkpoint"),
+    "load_checkpoint": ("sdsnet.run.rebuild", "open_checkpoint"),  # path -> Checkpoint (objects)
+    "load_network": ("sdsnet.run.rebuild", "load_network"),  # path -> the network, ready to evaluate
+    "Checkpoint": ("sdsnet.run.rebuild", "Checkpoint"),
     "CheckpointError": ("sdsnet.run.checkpoint", "CheckpointError"),
 }
 

@@ -24,6 +24,7 @@ from sdsnet.perturbations import ParameterMismatch
 from sdsnet.plants import Bioreactor, TwoLinkArm
 from sdsnet.run import checkpoint as ck
 from sdsnet.run import evaluate, train
+from sdsnet.run import rebuild as rb
 from sdsnet.run.checkpoint import CheckpointError, read_checkpoint
 
 
@@ -391,7 +392,7 @@ def test_written_checkpoint_loads_with_weights_only(rbf_file):
 
 def test_open_checkpoint_rebuilds_network_controller_and_plant(rbf_file):
     path, network = rbf_file
-    assert sdsnet.load_checkpoint is ck.open_checkpoint and sdsnet.load_network is ck.load_network
+    assert sdsnet.load_checkpoint is rb.open_checkpoint and sdsnet.load_network is rb.load_network
     loaded = sdsnet.load_checkpoint(path)
     assert isinstance(loaded, sdsnet.Checkpoint)
     assert loaded.path == path and loaded.format_version == 2 and loaded.sdsnet_version == sdsnet.__version__
@@ -448,7 +449,6 @@ def test_v1_online_checkpoint_loads(tmp_path):
     data = ck.read_checkpoint(path)
     assert data["format_version"] == 2 and (data["n"], data["m"]) == (2, 2)
     assert data["sdsnet_version"] == "0.1.0" and data["torch_version"] is None
-    assert ck.load_checkpoint is ck.read_checkpoint  # the old name of the dict reader still works
     loaded = sdsnet.load_checkpoint(path)
     assert loaded.format_version == 2 and loaded.torch_version is None and loaded.train_state["episode"] == 5
     q, qdot = _probe()
@@ -547,7 +547,7 @@ def test_load_network_state_into_a_wrong_network(rbf_file):
     path, _ = rbf_file
     data = ck.read_checkpoint(path)
     other = RBFInverse(n=2, m=2, region_low=LOW, region_high=HIGH, units=36)
-    message = _one_line_error(ck.load_network_state, other, data, match="model tensors do not fit the network")
+    message = _one_line_error(rb.load_network_state, other, data, match="model tensors do not fit the network")
     assert "size mismatch" in message and str(path) in message  # the source read_checkpoint recorded
 
 
@@ -672,7 +672,7 @@ def test_crafted_config_refused_before_anything_is_built(rbf_file, tmp_path, kin
         assert str(path) in message
     data = torch.load(path, weights_only=True)
     with pytest.raises(CheckpointError, match=match):
-        ck.rebuild_network(data)  # a dict that did not come from read_checkpoint is checked too
+        rb.rebuild_network(data)  # a dict that did not come from read_checkpoint is checked too
     assert not dst.exists()
 
 

@@ -9,12 +9,11 @@ from __future__ import annotations
 import functools
 import io
 import math
-from pathlib import Path
 
 import pytest
 import torch
+from conftest import compose_cfg
 from hydra.utils import instantiate
-from omegaconf import OmegaConf
 
 from sdsnet.models.base import LearnedInverse
 from sdsnet.models.cmac import CMACInverse
@@ -26,7 +25,6 @@ from sdsnet.plants import Bioreactor
 F64 = torch.float64
 LOW, HIGH = [0.05, 0.55], [0.35, 0.95]
 QDOT = 0.05
-CONF = Path(__file__).resolve().parents[1] / "conf" / "network"
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -380,8 +378,8 @@ def test_base_arguments_checked(cls):
 # ------------------------------------------------------------------------------------- configs
 @pytest.mark.parametrize("option", ["rbf", "cmac", "llm", "mlp"])
 def test_config_instantiates_and_learns(option):
-    cfg = OmegaConf.load(CONF / f"{option}.yaml")
-    assert cfg.input == "affine" and cfg.seed == 0
+    cfg = compose_cfg([f"network={option}", "experiment=learn"]).network  # as a run composes it
+    assert cfg.input == "affine" and cfg.seed == 0  # the run's seed (seed: ${seed})
     assert not {"n", "m", "region_low", "region_high"} & set(cfg)  # runtime sizes are not in the YAML
     net = instantiate(cfg, n=2, m=2, region_low=LOW, region_high=HIGH)
     assert isinstance(net, NETWORKS[option][0])

@@ -15,9 +15,10 @@ from sdsnet.models.base import LearnedInverse
 from sdsnet.models.pda import PDAMap
 from sdsnet.plants.rotation2d import Rotation2D
 from sdsnet.run import evaluate, prepare, train
-from sdsnet.run.checkpoint import read_checkpoint, rebuild_network
+from sdsnet.run.checkpoint import read_checkpoint
 from sdsnet.run.config import compose_config
 from sdsnet.run.pda_obstacles import PdaObstacles, Settings
+from sdsnet.run.rebuild import rebuild_network
 
 REPO = Path(__file__).resolve().parents[1]
 F64 = torch.float64

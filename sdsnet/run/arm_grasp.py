@@ -39,6 +39,7 @@ from sdsnet.run.builders import (  # noqa: E402
     case_plant_params,
     check_gain,
     make_network,
+    make_protocol,
     parse_cases,
     runtime,
     simulate,
@@ -163,15 +164,7 @@ def build_grasp(cfg: DictConfig, cases: list[Case] | None = None, network: Inver
     true_params = [case_plant_params(case, nominal, perturbation, f"experiment.cases.{case.name}") for case in cases]
     plant_cases = nominal.stacked(true_params)
     plant = nominal.stacked(true_params * 2)
-    protocol = Protocol(
-        q0=q0.expand(2 * c, -1).to(device),
-        setpoints=setpoints.unsqueeze(1).expand(-1, 2 * c, -1).to(device),
-        phase_s=float(exp.phase_s),
-        dt=float(cfg.sim.dt),
-        control_dt=float(cfg.sim.control_dt),
-        integrator=str(cfg.sim.integrator),
-        settle_threshold_pct=float(exp.settle_threshold_pct),
-    )
+    protocol = make_protocol(cfg, q0, setpoints, 2 * c, device)
     protocol.validate(plant)
     perturbation.check_episode(plant_cases, protocol.phase_s * setpoints.shape[0], c)
     if float(cfg.sim.measurement_noise) < 0:

@@ -11,6 +11,7 @@ import torch
 from hydra.errors import InstantiationException
 from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig, OmegaConf
+from torch import Tensor
 
 from sdsnet.control.controllers import Controller
 from sdsnet.models.base import InverseModel, LearnedInverse, MixedInverse
@@ -280,6 +281,17 @@ def build(
     controller = build_controller(ctl_cfg, model, float(cfg.sim.control_dt), plant, gains)
 
     batch = len(cases)
+    q0, setpoints = protocol_states(exp, nominal, dtype)
+    protocol = make_protocol(cfg, q0, setpoints, batch, device)
+    protocol.validate(plant)
+    perturbation.check_episode(plant, protocol.phase_s * protocol.setpoints.shape[0], batch)
+    if float(cfg.sim.measurement_noise) < 0:
+        raise ValueError(f"sim.measurement_noise={cfg.sim.measurement_noise} must be >= 0")
+    return Setup(nominal, plant, network, model, controller, protocol, perturbation, cases, device, dtype, schedule)
+
+
+def protocol_states(exp: DictConfig, nominal: ControlAffinePlant, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+    """``experiment.q0`` ``(n,)`` and ``experiment.setpoints`` ``(P, n)``, checked against the plant's domain."""
     q0 = torch.as_tensor(OmegaConf.to_container(exp.q0, resolve=True), dtype=dtype)
     setpoints = torch.as_tensor(OmegaConf.to_container(exp.setpoints, resolve=True), dtype=dtype)
     if q0.dim() != 1:
@@ -288,20 +300,21 @@ def build(
         raise ValueError(f"experiment.setpoints={setpoints.tolist()} must be a list of state vectors, one per phase")
     nominal.validate_state(q0, "experiment.q0")
     nominal.validate_state(setpoints, "experiment.setpoints")
-    protocol = Protocol(
+    return q0, setpoints
+
+
+def make_protocol(cfg: DictConfig, q0: Tensor, setpoints: Tensor, batch: int, device: torch.device) -> Protocol:
+    """The set-point protocol of ``cfg`` (phases, steps, integrator, settle threshold) for ``batch`` episodes
+    that all start at ``q0: (n,)`` and follow ``setpoints: (P, n)``."""
+    return Protocol(
         q0=q0.expand(batch, -1).to(device),
         setpoints=setpoints.unsqueeze(1).expand(-1, batch, -1).to(device),
-        phase_s=float(exp.phase_s),
+        phase_s=float(cfg.experiment.phase_s),
         dt=float(cfg.sim.dt),
         control_dt=float(cfg.sim.control_dt),
         integrator=str(cfg.sim.integrator),
-        settle_threshold_pct=float(exp.settle_threshold_pct),
+        settle_threshold_pct=float(cfg.experiment.settle_threshold_pct),
     )
-    protocol.validate(plant)
-    perturbation.check_episode(plant, protocol.phase_s * protocol.setpoints.shape[0], batch)
-    if float(cfg.sim.measurement_noise) < 0:
-        raise ValueError(f"sim.measurement_noise={cfg.sim.measurement_noise} must be >= 0")
-    return Setup(nominal, plant, network, model, controller, protocol, perturbation, cases, device, dtype, schedule)
 
 
 def simulate(

@@ -19,8 +19,9 @@ from omegaconf.errors import ConfigKeyError, ValidationError
 
 from sdsnet.models.base import InverseModel
 from sdsnet.run.builders import runtime
-from sdsnet.run.checkpoint import CheckpointError, read_checkpoint, rebuild_network
+from sdsnet.run.checkpoint import CheckpointError, read_checkpoint
 from sdsnet.run.context import RunContext
+from sdsnet.run.rebuild import rebuild_network
 
 log = logging.getLogger("sdsnet")
 
@@ -88,7 +89,9 @@ def apply_smoke(cfg: DictConfig) -> DictConfig:
     if not bool(cfg.get("smoke", False)):
         return cfg
     cfg = cfg.copy()
-    for key, value in (OmegaConf.to_container(cfg.experiment.get("smoke") or {}, resolve=True) or {}).items():
+    node = cfg.experiment.get("smoke")
+    smoke = OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else dict(node or {})
+    for key, value in smoke.items():
         try:
             OmegaConf.update(cfg.experiment, str(key), value, merge=False)
         except Exception as exc:  # noqa: BLE001 - a wrong smoke key is a config error

@@ -14,12 +14,19 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
-from omegaconf import MISSING, DictConfig, OmegaConf  # noqa: E402
+from omegaconf import MISSING, DictConfig  # noqa: E402
 
 from sdsnet.control.noisy import NoisySDS  # noqa: E402
 from sdsnet.models.base import InverseModel  # noqa: E402
 from sdsnet.plants.mechanical import MechanicalPlant  # noqa: E402
-from sdsnet.run.builders import build_perturbation, build_plant, instantiate_checked, make_network, runtime  # noqa: E402
+from sdsnet.run.builders import (  # noqa: E402
+    build_perturbation,
+    build_plant,
+    instantiate_checked,
+    make_network,
+    protocol_states,
+    runtime,
+)
 from sdsnet.run.context import RunContext  # noqa: E402
 from sdsnet.run.experiment import Experiment  # noqa: E402
 from sdsnet.run.sp_arm import check_keys  # noqa: E402
@@ -82,14 +89,7 @@ class NoiseStudy(Experiment):
         model = network if network is not None else make_network(cfg.network, nominal, perturbation, None)
         self.network = model = model.to(device=device, dtype=dtype)
         self.plant = nominal.with_params(**perturbation.plant_params(nominal))
-        q0 = torch.as_tensor(OmegaConf.to_container(exp.q0, resolve=True), dtype=dtype)
-        sp = torch.as_tensor(OmegaConf.to_container(exp.setpoints, resolve=True), dtype=dtype)
-        if q0.dim() != 1:
-            raise ValueError(f"experiment.q0={q0.tolist()} must be one state vector of length {nominal.n}")
-        if sp.dim() != 2:
-            raise ValueError(f"experiment.setpoints={sp.tolist()} must be a list of state vectors, one per phase")
-        nominal.validate_state(q0, "experiment.q0")
-        nominal.validate_state(sp, "experiment.setpoints")
+        q0, sp = protocol_states(exp, nominal, dtype)
         x_star = sp[-1:].to(device)
         zero = torch.zeros_like(x_star)
         eye = torch.eye(nominal.n, dtype=dtype, device=device)

@@ -15,12 +15,13 @@ from tqdm import tqdm
 
 from sdsnet.models.base import InverseModel, LearnedInverse
 from sdsnet.run.builders import build, build_perturbation, build_plant, is_learned, make_network, runtime, simulate
-from sdsnet.run.checkpoint import CheckpointError, load_network_state, read_checkpoint
+from sdsnet.run.checkpoint import CheckpointError, read_checkpoint
 from sdsnet.run.context import RunContext
 from sdsnet.run.experiment import Experiment
 from sdsnet.run.figures import network_figure, tracking_figure
 from sdsnet.run.learning import OnlineLearner, TrainSettings
 from sdsnet.run.metrics import clean_float, format_table
+from sdsnet.run.rebuild import load_network_state
 from sdsnet.run.tracking import TrackingConfig, tracking_outputs
 
 log = logging.getLogger("sdsnet")

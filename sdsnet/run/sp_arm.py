@@ -24,9 +24,10 @@ from sdsnet.models.base import InverseModel  # noqa: E402
 from sdsnet.perturbations.mismatch import Perturbation  # noqa: E402
 from sdsnet.plants.base import ControlAffinePlant  # noqa: E402
 from sdsnet.run.builders import build_perturbation, build_plant, make_network, runtime  # noqa: E402
-from sdsnet.run.checkpoint import CheckpointError, read_checkpoint, rebuild_network  # noqa: E402
+from sdsnet.run.checkpoint import CheckpointError, read_checkpoint  # noqa: E402
 from sdsnet.run.context import RunContext, stream_generator  # noqa: E402
 from sdsnet.run.experiment import Experiment  # noqa: E402
+from sdsnet.run.rebuild import rebuild_network  # noqa: E402
 
 log = logging.getLogger("sdsnet")
 
