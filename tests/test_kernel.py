@@ -52,7 +52,7 @@ def test_any_plant_learns_and_evaluates(tmp_path, plant):
 
 def test_arm_learns_with_payload_and_mismatch_everywhere(tmp_path):
     _learn(tmp_path / "payload", "arm", "rbf", "perturbation=payload")
-    for plant in ("bioreactor", "linear"):
+    for plant in PLANTS:
         _learn(tmp_path / plant, plant, "cmac", "perturbation=mismatch")
 
 
@@ -67,10 +67,14 @@ def test_plant_network_grid(tmp_path, plant, network):
 @pytest.mark.slow
 @pytest.mark.parametrize("experiment", EXPERIMENTS)
 def test_every_experiment_runs_with_smoke_budget(tmp_path, experiment):
-    cfg = compose_cfg([f"experiment={experiment}", "debug=smoke"], tmp_path)
+    """Every shipped experiment runs end to end through the kernel with its tiny budget, and with
+    output.checkpoint=false it leaves no checkpoint (nor a temp file of one)."""
+    cfg = compose_cfg([f"experiment={experiment}", "debug=smoke", "output.checkpoint=false"], tmp_path)
     metrics, _ = train(cfg, tmp_path)
     assert metrics["experiment"] == cfg.experiment.name
     assert_no_nan(load_metrics(tmp_path / "metrics.json"))
+    assert (tmp_path / "config.yaml").is_file()
+    assert not list(tmp_path.rglob("*.pt")) and not list(tmp_path.rglob(".checkpoint.pt.*"))
 
 
 def test_payload_on_the_bioreactor_is_one_line_naming_both_groups():
@@ -147,8 +151,11 @@ def test_run_directory_tensorboard_hparams_and_figures(tmp_path):
     acc.Reload()
     tags = acc.Tags()
     scalars = set(tags["scalars"])
-    assert "track/error_pct/learned_feedback/c1" in scalars or "eval/error_pct/learned_feedback/c1" in scalars
-    assert {"learn/quantisation_error", "learn/network_error_rel"} <= scalars or "learn/network_error_rel" in scalars
+    assert "eval/error_pct/learned_feedback/c1" in scalars  # the evaluation, per control step
+    assert "eval/control/learned_feedback/u" in scalars
+    # every statistic the PDA map's learn() returns, and no NaN loss (it has none)
+    assert {"learn/quantisation_error", "learn/edges", "learn/associated", "learn/network_error_rel"} <= scalars
+    assert "learn/loss" not in scalars
     assert not any(math.isnan(e.value) for t in scalars for e in acc.Scalars(t))
     assert "figures/network" in tags["images"] and "figures/tracking" in tags["images"]
     assert len(acc.Images("figures/network")) >= 2  # one per evaluation: the map growing
