@@ -120,7 +120,7 @@ def test_schema_rejects_a_bad_yaml_file(tmp_path):
     conf = tmp_path / "conf" / "experiment"
     conf.mkdir(parents=True)
     (conf / "broken.yaml").write_text(
-        "# @package _global_\ndefaults:\n  - /schema/experiment@experiment: tracking\n"
+        "# @package _global_\ndefaults:\n  - /schema/experiment@experiment: tracking\n  - _self_\n"
         "experiment:\n  name: broken\n  phase_ss: 3.0\n"
     )
     GlobalHydra.instance().clear()
@@ -161,9 +161,8 @@ def test_run_directory_tensorboard_hparams_and_figures(tmp_path):
     assert len(acc.Images("figures/network")) >= 2  # one per evaluation: the map growing
     plugins = acc.PluginTagToContent("hparams") if hasattr(acc, "PluginTagToContent") else {}
     assert plugins, "the hparams plugin summary is written"
-    assert metric_value(metrics, "summary.worst_phase_end_abs_error_pct") == pytest.approx(
-        metrics["summary"]["worst_phase_end_abs_error_pct"]
-    )
+    worst = metrics["summary"]["worst_phase_end_abs_error_pct"]  # None: a smoke-budget model may diverge
+    assert metric_value(metrics, "summary.worst_phase_end_abs_error_pct") == (math.inf if worst is None else worst)
 
 
 def test_metric_value_paths():

@@ -17,6 +17,7 @@ from hydra.utils import get_class
 from omegaconf import DictConfig, OmegaConf, open_dict
 from omegaconf.errors import ConfigKeyError, ValidationError
 
+from sdsnet import registry
 from sdsnet.models.base import InverseModel
 from sdsnet.run.builders import runtime
 from sdsnet.run.checkpoint import CheckpointError, read_checkpoint
@@ -137,8 +138,7 @@ def train(cfg: DictConfig, out_dir: Path | str) -> tuple[dict, dict[str, Any]]:
     if cfg.get("resume"):
         ckpt = read_checkpoint(cfg.resume)
         saved = ckpt["config"].get("experiment", {})
-        probe = OmegaConf.create({"experiment": {"_target_": saved.get("_target_"), "name": saved.get("name")}})
-        cls = experiment_class(probe) if saved.get("_target_") else None
+        cls = registry.lookup("experiment", saved.get("_target_"))  # a registered class: nothing imported by name
         if cls is None or not cls.resumable:
             raise CheckpointError(f"resume={cfg.resume}: the checkpoint is not from an online-learning run")
         cfg = cls.resume_config(cfg, ckpt)

@@ -37,6 +37,7 @@ class LearnConfig(TrackingConfig):
         default_factory=lambda: {
             "train.episodes": 2,
             "train.batch": 4,
+            "train.episode_s": 2.0,
             "train.eval_every": 1,
             "train.checkpoint_every": 1,
             "train.progress": False,
