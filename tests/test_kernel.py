@@ -184,3 +184,44 @@ def test_seed_streams_are_derived_and_stable(tmp_path):
     c = torch.rand(3, generator=ctx.generator("other"))
     assert not torch.equal(a, c)
     assert derive_seed(3, "other") == derive_seed(3, "other") != derive_seed(4, "other")
+
+
+@pytest.fixture(scope="module")
+def learned_checkpoint(tmp_path_factory):
+    out = tmp_path_factory.mktemp("learned")
+    train(compose_cfg(["experiment=learn", "network=rbf", "debug=smoke"], out), out)
+    return out / "checkpoint.pt"
+
+
+def _spoil(src, dst, kind: str) -> None:
+    if kind == "truncated":
+        data = src.read_bytes()
+        dst.write_bytes(data[: len(data) // 2])
+    elif kind == "foreign":
+        torch.save({"weights": torch.zeros(3)}, dst)
+    else:  # the tensors do not fit the network: one missing, one of the wrong shape
+        ckpt = torch.load(src, weights_only=True)
+        state = dict(ckpt["model_state"])
+        first, second = list(state)[:2]
+        state.pop(first)
+        state[second] = torch.zeros(state[second].numel() + 1)
+        ckpt["model_state"] = state
+        torch.save(ckpt, dst)
+
+
+@pytest.mark.parametrize("kind", ["truncated", "foreign", "mismatch"])
+def test_bad_checkpoint_is_one_line_for_evaluate_and_resume(learned_checkpoint, tmp_path, kind):
+    from sdsnet.run import CheckpointError, evaluate
+
+    bad = tmp_path / f"{kind}.pt"
+    _spoil(learned_checkpoint, bad, kind)
+    with pytest.raises(CheckpointError) as ev:
+        evaluate(compose_cfg([f"checkpoint={bad}", "experiment=learn"], config_name="evaluate"), tmp_path / "ev")
+    with pytest.raises(CheckpointError) as rs:
+        train(compose_cfg(["experiment=learn", "network=rbf", "debug=smoke", f"resume={bad}"]), tmp_path / "rs")
+    for info in (ev, rs):
+        msg = str(info.value)
+        assert "\n" not in msg and str(bad) in msg, msg
+        if kind == "mismatch":
+            assert "do not fit the network" in msg
+    assert not (tmp_path / "rs" / "checkpoint.pt").exists()
