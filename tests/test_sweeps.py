@@ -60,13 +60,13 @@ def test_multirun_failed_job_does_not_hide_the_others(tmp_path):
     """One bad job in a sweep: it is named on stderr, the other job still runs, the sweep exits non-zero."""
     proc = _train("-m", "experiment=fig3", "sim.dt=-1,0.01", "threads=1", f"hydra.sweep.dir={tmp_path}", *QUIET)
     assert proc.returncode != 0
-    assert "error: job 0 (experiment=fig3,sim.dt=-1,threads=1): sim.dt" in proc.stderr, proc.stderr
+    assert "error: job 0 (experiment=fig3,sim.dt=-1): sim.dt" in proc.stderr, proc.stderr
     dirs = _job_dirs(tmp_path)
-    assert set(dirs) == {"experiment=fig3,sim.dt=-1,threads=1", "experiment=fig3,sim.dt=0.01,threads=1"}
-    good = dirs["experiment=fig3,sim.dt=0.01,threads=1"]
+    assert set(dirs) == {"experiment=fig3,sim.dt=-1", "experiment=fig3,sim.dt=0.01"}
+    good = dirs["experiment=fig3,sim.dt=0.01"]
     assert (good / "metrics.json").is_file()
     assert "torch threads 1" in (good / "train.log").read_text()
-    assert not (dirs["experiment=fig3,sim.dt=-1,threads=1"] / "metrics.json").exists()
+    assert not (dirs["experiment=fig3,sim.dt=-1"] / "metrics.json").exists()
 
 
 def test_set_threads():
@@ -122,7 +122,7 @@ def test_parallel_launcher_multirun(tmp_path, launcher, plugin):
         f"hydra.sweep.dir={tmp_path}", *QUIET, timeout=600,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
-    _assert_named_runs(tmp_path, {"experiment=fig3,seed=0,threads=1", "experiment=fig3,seed=1,threads=1"})
+    _assert_named_runs(tmp_path, {"experiment=fig3,seed=0", "experiment=fig3,seed=1"})
 
 
 # ------------------------------------------------------------------------------ Optuna searches

@@ -43,4 +43,4 @@ hydra:
     config:
       override_dirname:
         # left out of the folder names: the search's name, and switches that do not change the results
-        exclude_keys: [hparams_search, output.tensorboard, output.figure, output.checkpoint]
+        exclude_keys: [hparams_search, output.tensorboard, output.figure, output.checkpoint, threads, experiment.train.progress]
