@@ -38,3 +38,11 @@ def test_train_cli_bad_value(tmp_path):
     assert "sim.dt" in proc.stderr
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "checkpoint.pt").exists()
+
+
+def test_command_line_wins_over_the_smoke_budget(tmp_path):
+    proc = _train("experiment=fig3", "debug=smoke", "experiment.phase_s=10", f"hydra.run.dir={tmp_path}")
+    assert proc.returncode == 0, proc.stderr
+    from omegaconf import OmegaConf
+
+    assert OmegaConf.load(tmp_path / "config.yaml").experiment.phase_s == 10.0  # not the smoke 5.0

@@ -86,8 +86,52 @@ def test_payload_on_the_bioreactor_is_one_line_naming_both_groups():
 
 
 def test_a_learned_network_on_a_tracking_experiment_says_learn_it_first():
-    with pytest.raises(ValueError, match=r"learn it first .*experiment=learn_bioreactor network=rbf"):
+    with pytest.raises(ValueError, match=r"learn it first .*experiment=learn plant=bioreactor network=rbf"):
         prepare(compose_cfg(["experiment=fig3", "network=rbf"]))
+    with pytest.raises(ValueError, match=r"learn it first .*experiment=learn plant=arm network=rbf"):
+        prepare(compose_cfg(["experiment=arm_grasp", "network=rbf"]))
+
+
+def test_keys_outside_the_experiment_are_checked_too():
+    for override in ("+sim.dtt=0.01", "+output.figures=false", "+seeed=3"):
+        with pytest.raises(ValueError, match="unknown key"):
+            prepare(compose_cfg(["experiment=fig3", override]))
+    with pytest.raises(ValueError, match="plain name"):
+        prepare(compose_cfg(["experiment=fig3", "experiment.name=../escape"]))
+
+
+def test_payload_with_fig3_says_it_does_not_fit():
+    with pytest.raises(ValueError, match=r"perturbation=payload does not fit experiment=fig3 on plant=bioreactor"):
+        prepare(compose_cfg(["experiment=fig3", "perturbation=payload"]))
+
+
+def test_an_experiment_that_builds_its_own_models_refuses_a_checkpoint_network(tmp_path):
+    from sdsnet.run import evaluate
+
+    out = tmp_path / "fig3"
+    train(compose_cfg(["experiment=fig3"], out), out)
+    cfg = compose_cfg([f"checkpoint={out / 'checkpoint.pt'}", "experiment=compare"], config_name="evaluate")
+    with pytest.raises(ValueError, match="does not run a given network"):
+        evaluate(cfg, tmp_path / "ev")
+
+
+def test_interpolations_in_a_checkpoint_are_refused(tmp_path):
+    """A crafted config value ${oc.decode:...} would build an object when the config is resolved."""
+    from sdsnet.run import CheckpointError, evaluate
+
+    out = tmp_path / "fig3"
+    train(compose_cfg(["experiment=fig3"], out), out)
+    ckpt = torch.load(out / "checkpoint.pt", weights_only=True)
+    target = tmp_path / "PWNED"
+    ckpt["config"]["controller"]["speed_field"]["field_gain"] = (
+        "${oc.decode:'{_target_: builtins.open, _args_: [" + str(target) + ", w]}'}"
+    )
+    bad = tmp_path / "bad.pt"
+    torch.save(ckpt, bad)
+    cfg = compose_cfg([f"checkpoint={bad}"], config_name="evaluate")
+    with pytest.raises(CheckpointError, match="interpolation"):
+        evaluate(cfg, tmp_path / "ev")
+    assert not target.exists()
 
 
 @pytest.mark.parametrize("seed", ["-1", "1.5", "true"])

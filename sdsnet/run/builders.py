@@ -108,6 +108,17 @@ def option_name(group: str, node: DictConfig) -> str:
     return target.rsplit(".", 1)[-1]
 
 
+def plant_option(plant: ControlAffinePlant) -> str:
+    """The shipped ``plant=`` option whose class ``plant`` is (for messages), else the class name."""
+    from sdsnet import registry
+    from sdsnet.run.config import group_config, group_options
+
+    for name in group_options("plant"):
+        if registry.lookup("plant", group_config("plant", name).get("_target_")) is type(plant):
+            return name
+    return type(plant).__name__
+
+
 def build_plant(cfg: DictConfig, device: torch.device, dtype: torch.dtype) -> ControlAffinePlant:
     """The nominal plant of ``cfg.plant`` on ``device`` in ``dtype``."""
     return instantiate_checked(cfg.plant, "plant", dtype=dtype, device=device)
@@ -116,11 +127,16 @@ def build_plant(cfg: DictConfig, device: torch.device, dtype: torch.dtype) -> Co
 def build_perturbation(cfg: DictConfig, nominal: ControlAffinePlant) -> Perturbation:
     """``cfg.perturbation``, checked against the plant: a perturbation that does not fit it (a payload
     on a plant without one, a parameter the plant does not have) fails in one line naming both groups."""
-    perturbation: Perturbation = instantiate_checked(cfg.perturbation, "perturbation")
+    pert, plant = option_name("perturbation", cfg.perturbation), option_name("plant", cfg.plant)
+    try:
+        perturbation: Perturbation = instantiate_checked(cfg.perturbation, "perturbation")
+    except ValueError as exc:  # e.g. an experiment's model_scale given to a payload perturbation
+        raise ValueError(
+            f"perturbation={pert} does not fit experiment={cfg.experiment.get('name')} on plant={plant}: {exc}"
+        ) from exc
     try:
         perturbation.validate(nominal)
     except ValueError as exc:
-        pert, plant = option_name("perturbation", cfg.perturbation), option_name("plant", cfg.plant)
         raise ValueError(f"perturbation={pert} does not fit plant={plant}: {exc}") from exc
     return perturbation
 
@@ -227,11 +243,11 @@ def make_network(
     network of the plant's sizes over the operating ``region`` (``(low, high)``)."""
     if is_learned(network_cfg):
         if region is None:
-            name = option_name("network", network_cfg)
+            name, plant = option_name("network", network_cfg), plant_option(nominal)
             raise ValueError(
                 f"network={name} is a learned network: learn it first (python scripts/train.py "
-                f"experiment=learn_bioreactor network={name}), then run this experiment on its checkpoint "
-                f"(python scripts/evaluate.py checkpoint=outputs/learn_bioreactor/<run>/checkpoint.pt experiment=...)"
+                f"experiment=learn plant={plant} network={name}), then run this experiment on its checkpoint "
+                f"(python scripts/evaluate.py checkpoint=outputs/learn/<run>/checkpoint.pt experiment=...)"
             )
         return instantiate_checked(
             network_cfg, "network", n=nominal.n, m=nominal.m, region_low=list(region[0]), region_high=list(region[1])

@@ -1,27 +1,19 @@
 """Checkpoints: tensors and primitives only (``torch.load(..., weights_only=True)``), written atomically.
 
-A checkpoint is data, never code. Reading one (``read_checkpoint``) loads it with
-``weights_only=True``, upgrades older format versions (``UPGRADES``) and checks its config
-(``check_config_safe``): every ``_target_`` must name a class of ``sdsnet.registry`` in the one
-slot where a config may name a class, and no other Hydra key (``_args_``, ``_recursive_``, …) is
-allowed. Networks and controllers are rebuilt from the registered classes and the config's plain
-values (``rebuild_network``, ``open_checkpoint``), never by importing a name from the file.
+A checkpoint is data, never code. ``read_checkpoint`` loads with ``weights_only=True``, upgrades
+older format versions (``UPGRADES``) and checks the config (``check_config_safe``): a ``_target_``
+must name a class of ``sdsnet.registry`` in a slot where a config may name one; no other Hydra key
+(``_args_``, ``_recursive_``, …) and no interpolation (``${…}``) is allowed. Objects are rebuilt by
+``sdsnet.run.rebuild`` from the registered classes and plain values, never by importing a name.
 
-Layout (format version 2), a dict of:
-
-* ``format`` ``"sdsnet-checkpoint-v1"`` (the family tag, unchanged since version 1 so that older
-  readers still find their keys), ``format_version`` 2, ``version`` and ``sdsnet_version`` (the
-  writing sdsnet), ``torch_version``;
-* ``config``: the run's resolved config as plain containers;
-* ``model_class`` (informational), ``model_state``: the network's tensors (CPU), ``n``, ``m``;
-* ``controller_state``: the controller's tensors (may be empty), ``plant_class``: the config's
-  plant ``_target_``;
-* optional: ``network_region`` (``[low, high]`` of a learned network), ``network_kwargs``
-  (constructor arguments a runner passed beyond the config), ``train_state`` (online runs) and
-  whatever else the runner adds (tensors and primitives).
-
-Version 1 files are the same without ``format_version``, ``sdsnet_version``, ``torch_version``,
-``n`` and ``m``; ``upgrade_v1_to_v2`` adds them on reading.
+Layout (format version 2), a dict of: ``format`` (the family tag ``"sdsnet-checkpoint-v1"``, kept
+so older readers find their keys), ``format_version``, ``version`` / ``sdsnet_version``,
+``torch_version``; ``config`` (the resolved config, plain containers); ``model_class``
+(informational), ``model_state`` (the network's tensors, CPU), ``n``, ``m``; ``controller_state``,
+``plant_class``; optional ``network_region``, ``network_kwargs`` (constructor arguments beyond the
+config), ``train_state`` (online runs) and what else the runner adds. Version 1 files lack
+``format_version``, ``sdsnet_version``, ``torch_version``, ``n`` and ``m``; ``upgrade_v1_to_v2``
+adds them on reading.
 """
 
 from __future__ import annotations
@@ -141,6 +133,9 @@ def check_config_safe(config: object, source: object) -> None:
         if group in config and not (isinstance(config[group], dict) and "_target_" in config[group]):
             raise CheckpointError(f"checkpoint {source}: the saved {group} config has no _target_")
     _walk(config, (), source)
+    name = config.get("experiment", {}).get("name") if isinstance(config.get("experiment"), dict) else None
+    if name is not None and not (isinstance(name, str) and SAFE_NAME.match(name) and ".." not in name):
+        raise CheckpointError(f"checkpoint {source}: experiment.name={_short(name)} is not a plain name")
     runner = config.get("experiment", {}).get("runner") if isinstance(config.get("experiment"), dict) else None
     if runner is not None and not (isinstance(runner, str) and RUNNER.match(runner)):
         raise CheckpointError(
@@ -149,12 +144,20 @@ def check_config_safe(config: object, source: object) -> None:
         )
 
 
+SAFE_NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")  # experiment.name becomes a file name: no path, no '..'
+
+
 def _walk(node: object, path: tuple, source: object) -> None:
     if isinstance(node, dict):
         for key, value in node.items():
-            if isinstance(key, str) and len(key) >= 2 and key.startswith("_") and key.endswith("_"):
+            if isinstance(key, str) and ("${" in key or (len(key) >= 2 and key.startswith("_") and key.endswith("_"))):
                 _check_special(path, key, value, source)
             _walk(value, (*path, key), source)
+    elif isinstance(node, str) and "${" in node:  # an interpolation or resolver (oc.decode, oc.env) runs code
+        raise CheckpointError(
+            f"checkpoint {source}: {_dotted(path)}={_short(node)} is not allowed in a checkpoint "
+            "(a resolved config holds no interpolation; a checkpoint is data, never code)"
+        )
     elif isinstance(node, (list, tuple)):
         for i, value in enumerate(node):
             _walk(value, (*path, i), source)

@@ -117,6 +117,7 @@ class Compare(Experiment):
 
     schema: ClassVar[type] = CompareConfig
     schema_name: ClassVar[str] = "compare"
+    evaluates_network: ClassVar[bool] = False  # it builds its own models
 
     def __init__(self, cfg: DictConfig, network: InverseModel | None = None) -> None:
         super().__init__(cfg, network)

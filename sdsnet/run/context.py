@@ -109,17 +109,23 @@ class RunContext:
         """Whether a figure would be written anywhere (PNG or TensorBoard): skip drawing otherwise."""
         return bool(self.output.figure) or bool(self.output.tensorboard)
 
+    def _file(self, name: str) -> Path:
+        """``<out_dir>/<name>``; a name with a path in it (``../x``, ``a/b``) is refused."""
+        if not name or Path(name).name != name or name in (".", ".."):
+            raise ValueError(f"output file name {name!r} must be a plain file name (no folders)")
+        return self.out_dir / name
+
     def figure(self, name: str, fig: Figure, step: int = 0, tag: str | None = None, png: bool = True) -> None:
         """Write ``fig`` as ``<name>.png`` (when ``png``) and as the TensorBoard image ``tag``
         (default ``figures/<name>``) at ``step``; close it."""
         self.logger.figure(tag or f"figures/{name}", fig, step)
         if png and bool(self.output.figure):
-            fig.savefig(self.out_dir / f"{name}.png", dpi=110)
+            fig.savefig(self._file(f"{name}.png"), dpi=110)
         plt.close(fig)
 
     def text_file(self, name: str, text: str) -> Path:
         """A small text artefact ``<out_dir>/<name>`` (e.g. a markdown table), also logged as text."""
-        path = self.out_dir / name
+        path = self._file(name)
         path.write_text(text.rstrip("\n") + "\n")
         self.logger.text(name.rsplit(".", 1)[0], text)
         return path

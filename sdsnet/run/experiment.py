@@ -9,6 +9,7 @@ the run. The scripts (``sdsnet.cli``) only wrap these functions in Hydra; tests 
 from __future__ import annotations
 
 import logging
+import re
 from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any, ClassVar
@@ -48,6 +49,7 @@ class Experiment(ABC):
     schema: ClassVar[type]
     schema_name: ClassVar[str] = ""
     resumable: ClassVar[bool] = False
+    evaluates_network: ClassVar[bool] = True  # False: evaluate.py refuses to hand it a checkpoint's network
 
     def __init__(self, cfg: DictConfig, network: InverseModel | None = None) -> None:
         self.cfg = cfg
@@ -85,6 +87,18 @@ def experiment_class(cfg: DictConfig) -> type[Experiment]:
     return cls
 
 
+def explicit_overrides() -> set[str] | None:
+    """Keys and groups set on the command line (``None`` outside a Hydra run)."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        if not HydraConfig.initialized():
+            return None
+        return {o.split("=", 1)[0].lstrip("+~") for o in HydraConfig.get().overrides.task if "=" in o}
+    except Exception:  # noqa: BLE001 - no Hydra context
+        return None
+
+
 def apply_smoke(cfg: DictConfig) -> DictConfig:
     """With ``smoke=true`` (``debug=smoke``): ``experiment.smoke``'s dotted keys set in ``experiment``."""
     if not bool(cfg.get("smoke", False)):
@@ -92,7 +106,10 @@ def apply_smoke(cfg: DictConfig) -> DictConfig:
     cfg = cfg.copy()
     node = cfg.experiment.get("smoke")
     smoke = OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else dict(node or {})
+    explicit = explicit_overrides() or set()
     for key, value in smoke.items():
+        if f"experiment.{key}" in explicit:  # the command line wins over the tiny budget
+            continue
         try:
             OmegaConf.update(cfg.experiment, str(key), value, merge=False)
         except Exception as exc:  # noqa: BLE001 - a wrong smoke key is a config error
@@ -112,11 +129,39 @@ def check_schema(cls: type[Experiment], cfg: DictConfig) -> None:
         raise ValueError(f"experiment.{key}: {first} (schema {cls.schema.__name__})") from exc
 
 
+TOP_KEYS = {
+    "plant", "network", "controller", "perturbation", "task", "experiment", "sim", "output", "seed", "smoke",
+    "resume", "device", "dtype", "threads", "optimized_metric", "checkpoint",
+}  # fmt: skip
+SIM_KEYS = {"dt", "control_dt", "integrator", "measurement_noise"}
+OUTPUT_KEYS = {"tensorboard", "figure", "checkpoint"}
+SAFE_NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
+
+
+def check_run_keys(cfg: DictConfig) -> None:
+    """The keys outside ``experiment`` (top level, ``sim``, ``output``): a misspelled one — in a YAML
+    file or forced in with ``+`` — is refused before anything runs; ``experiment.name`` names files."""
+    nodes = ((cfg, TOP_KEYS, ""), (cfg.sim, SIM_KEYS, "sim."), (cfg.output, OUTPUT_KEYS, "output."))
+    for node, allowed, where in nodes:
+        unknown = sorted(set(node) - allowed)
+        if unknown:
+            raise ValueError(f"{where}{unknown[0]}: unknown key; allowed: {sorted(allowed)}")
+    name = str(cfg.experiment.name)
+    if not SAFE_NAME.match(name) or ".." in name:
+        raise ValueError(f"experiment.name={name!r} must be a plain name (letters, digits, _ . + -)")
+
+
 def make_experiment(cfg: DictConfig, network: InverseModel | None = None) -> Experiment:
     """Build (and so validate) the configured experiment; nothing runs."""
     cfg = apply_smoke(cfg)
     cls = experiment_class(cfg)
+    check_run_keys(cfg)
     check_schema(cls, cfg)
+    if network is not None and not cls.evaluates_network:
+        raise ValueError(
+            f"experiment={cfg.experiment.name} does not run a given network (a checkpoint's); "
+            "evaluate a checkpoint with a tracking or learning experiment (fig3, robustness, learn, arm_grasp, ...)"
+        )
     return cls(cfg, network=network)
 
 

@@ -94,6 +94,7 @@ class GainStudy(Experiment):
 
     schema: ClassVar[type] = GainStudyConfig
     schema_name: ClassVar[str] = "gain_study"
+    evaluates_network: ClassVar[bool] = False  # it builds its own models
 
     def __init__(self, cfg: DictConfig, network: InverseModel | None = None) -> None:
         super().__init__(cfg, network)

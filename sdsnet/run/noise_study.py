@@ -71,6 +71,7 @@ class NoiseStudy(Experiment):
 
     schema: ClassVar[type] = NoiseConfig
     schema_name: ClassVar[str] = "noise"
+    evaluates_network: ClassVar[bool] = False  # it builds its own models
 
     def __init__(self, cfg: DictConfig, network: InverseModel | None = None) -> None:
         super().__init__(cfg, network)

@@ -17,7 +17,7 @@ from sdsnet.models.base import InverseModel, LearnedInverse
 from sdsnet.run.builders import build, build_perturbation, build_plant, is_learned, make_network, runtime, simulate
 from sdsnet.run.checkpoint import CheckpointError, read_checkpoint
 from sdsnet.run.context import RunContext
-from sdsnet.run.experiment import Experiment
+from sdsnet.run.experiment import Experiment, explicit_overrides
 from sdsnet.run.figures import network_figure, tracking_figure
 from sdsnet.run.learning import OnlineLearner, TrainSettings
 from sdsnet.run.metrics import clean_float, format_table
@@ -45,18 +45,6 @@ class LearnConfig(TrackingConfig):
             "phase_s": 2.5,
         }
     )
-
-
-def _explicit_overrides() -> set[str] | None:
-    """Keys and groups set on the command line (``None`` outside a Hydra run: then all are compared)."""
-    try:
-        from hydra.core.hydra_config import HydraConfig
-
-        if not HydraConfig.initialized():
-            return None
-        return {o.split("=", 1)[0].lstrip("+~") for o in HydraConfig.get().overrides.task if "=" in o}
-    except Exception:  # noqa: BLE001 - no Hydra context
-        return None
 
 
 class Learn(Experiment):
@@ -98,7 +86,7 @@ class Learn(Experiment):
     @classmethod
     def resume_config(cls, cfg: DictConfig, ckpt: dict) -> DictConfig:
         saved = ckpt["config"]
-        explicit = _explicit_overrides()
+        explicit = explicit_overrides()
         for group in ("plant", "network"):
             if explicit is not None and group not in explicit:
                 continue
@@ -110,9 +98,18 @@ class Learn(Experiment):
                 )
         if "train_state" not in ckpt:
             raise CheckpointError("resume: the checkpoint holds no training state (it is not from an online run)")
+        allowed = {"resume", "experiment", "experiment.train.episodes", "experiment.train.progress", "threads", "plant"}
+        allowed.add("network")
+        other = sorted(k for k in (explicit or ()) if k not in allowed and not k.startswith(("output.", "hydra")))
+        if other:
+            raise CheckpointError(
+                f"resume: {other[0]}=... cannot change a resumed run (it continues the saved config); "
+                "only experiment.train.episodes and output.* may be given with resume="
+            )
         resumed = OmegaConf.create(saved)
         resumed.resume = cfg.resume
         resumed.output = cfg.output
+        resumed.smoke = False  # the saved config already holds the budget it ran with
         if explicit is None or "experiment.train.episodes" in explicit:  # extending the budget is allowed
             resumed.experiment.train.episodes = cfg.experiment.train.episodes
         return resumed

@@ -160,6 +160,7 @@ class ParamEfficiency(Experiment):
 
     schema: ClassVar[type] = ParamEfficiencyConfig
     schema_name: ClassVar[str] = "param_efficiency"
+    evaluates_network: ClassVar[bool] = False  # it builds its own models
 
     def __init__(self, cfg: DictConfig, network: InverseModel | None = None) -> None:
         super().__init__(cfg, network)
