@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from torch import Tensor
-
 from sdsnet.plants.base import ControlAffinePlant
 
 
@@ -21,8 +19,6 @@ class MechanicalPlant(ControlAffinePlant):
       (the default). The sign-properness analysis (``sdsnet.analysis.sp``) works on this block,
       where ``D = M_true⁻¹ M̂``, and the inverse dynamics uses only these rows of a given ``ẋ``:
       ``p(x, ẋ) = M(q) ẋ[free_index] + h(q, q̇)``;
-    * ``mass_matrix(q)``: the inertia ``M(q)``, ``(B, k, k)`` for positions ``q: (B, k)`` (or a full
-      state ``(B, n)``), for a plant that has one (the default raises ``NotImplementedError``).
 
     Code that needs the phase-space structure tests ``isinstance(plant, MechanicalPlant)``.
     """
@@ -39,7 +35,3 @@ class MechanicalPlant(ControlAffinePlant):
     def free_index(self) -> tuple[int, ...]:
         """The state rows the input moves: the velocity block ``(k, …, n − 1)``, ``k = n // 2``."""
         return tuple(range(self.n // 2, self.n))
-
-    def mass_matrix(self, q: Tensor) -> Tensor:
-        """``M(q)``: ``(B, k, k)`` for positions ``q: (B, k)`` (or a full state ``(B, n)``)."""
-        raise NotImplementedError(f"{type(self).__name__} does not provide a mass matrix")

@@ -127,16 +127,20 @@ def build_plant(cfg: DictConfig, device: torch.device, dtype: torch.dtype) -> Co
 def build_perturbation(cfg: DictConfig, nominal: ControlAffinePlant) -> Perturbation:
     """``cfg.perturbation``, checked against the plant: a perturbation that does not fit it (a payload
     on a plant without one, a parameter the plant does not have) fails in one line naming both groups."""
-    pert, plant = option_name("perturbation", cfg.perturbation), option_name("plant", cfg.plant)
+    def names() -> tuple[str, str]:  # only for the message: it reads the shipped option files
+        return option_name("perturbation", cfg.perturbation), option_name("plant", cfg.plant)
+
     try:
         perturbation: Perturbation = instantiate_checked(cfg.perturbation, "perturbation")
     except ValueError as exc:  # e.g. an experiment's model_scale given to a payload perturbation
+        pert, plant = names()
         raise ValueError(
             f"perturbation={pert} does not fit experiment={cfg.experiment.get('name')} on plant={plant}: {exc}"
         ) from exc
     try:
         perturbation.validate(nominal)
     except ValueError as exc:
+        pert, plant = names()
         raise ValueError(f"perturbation={pert} does not fit plant={plant}: {exc}") from exc
     return perturbation
 

@@ -59,9 +59,6 @@ class TrainSettings:
     @classmethod
     def from_cfg(cls, cfg: DictConfig, plant: ControlAffinePlant) -> TrainSettings:
         raw = OmegaConf.to_container(cfg, resolve=True)
-        unknown = sorted(set(raw) - set(cls.__dataclass_fields__))
-        if unknown:
-            raise ValueError(f"experiment.train: unknown key(s) {unknown}; allowed: {sorted(cls.__dataclass_fields__)}")
         missing = sorted(k for k, v in raw.items() if v == "???")
         if missing:
             raise ValueError(f"experiment.train: missing key(s) {missing}")

@@ -47,6 +47,12 @@ class LearnConfig(TrackingConfig):
     )
 
 
+# what may stand beside resume= on the command line (plant / network are checked against the checkpoint)
+RESUME_KEYS = {
+    "resume", "experiment", "experiment.train.episodes", "experiment.train.progress", "threads", "plant", "network"
+}  # fmt: skip
+
+
 class Learn(Experiment):
     """Learn online for ``experiment.train.episodes`` episodes, evaluating every ``eval_every`` and
     checkpointing every ``checkpoint_every`` (and at the end), then evaluate on the protocol.
@@ -98,9 +104,7 @@ class Learn(Experiment):
                 )
         if "train_state" not in ckpt:
             raise CheckpointError("resume: the checkpoint holds no training state (it is not from an online run)")
-        allowed = {"resume", "experiment", "experiment.train.episodes", "experiment.train.progress", "threads", "plant"}
-        allowed.add("network")
-        other = sorted(k for k in (explicit or ()) if k not in allowed and not k.startswith(("output.", "hydra")))
+        other = sorted(k for k in (explicit or ()) if k not in RESUME_KEYS and not k.startswith(("output.", "hydra")))
         if other:
             raise CheckpointError(
                 f"resume: {other[0]}=... cannot change a resumed run (it continues the saved config); "
