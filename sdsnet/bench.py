@@ -1,11 +1,19 @@
-"""Benchmark: closed-loop env-steps/s of the batched torch rollout vs a per-episode numpy loop.
+"""Benchmark: closed-loop env-steps/s of the rollout (eager and compiled) against a per-episode numpy
+loop, the compile time, and the online-learning throughput of every network, in one run.
 
-    python scripts/bench.py [--n 1 1024 16384] [--seconds 100] [--repeats 3] [--device cpu] [--out bench.json]
+    python scripts/bench.py [--n 1 1024 16384 65536] [--dtype float64 float32] [--impl eager compiled]
+                            [--seconds 100] [--repeats 3] [--device cpu] [--out bench.json]
+                            [--learning rbf cmac llm mlp pda] [--learning-batch 64 1024] [--no-compile-time]
 
 Workload (SPEC §6): the Fig. 3 bioreactor closed loop — SDS (Λ = 1) with the mismatched analytic
 model γ̃ = γ/1.13, Euler dt = 0.01 s, control every 0.5 s; one env-step = one Euler substep of one
 plant. The baseline is the loop a user writes by hand: one episode at a time, numpy arrays, the
-same controller. Reports medians of ``--repeats`` runs and the ratios measured in this one run.
+same controller. ``compiled`` is ``sim.compile=true`` (one ``torch.compile``-d kernel per control
+interval, its compile paid in a warm-up before the timing); ``compile_s`` is the wall time of a
+fresh process's first compiled rollout (N = 1024) with an empty Inductor cache (``cold``) and again
+with the cache it left (``warm``). Learning: pairs learnt per second by the online loop of the main
+job (SDS-controlled, simulation included; ``sdsnet.learnbench``). Medians of ``--repeats`` runs;
+every ratio is against the numpy loop measured in this same run.
 """
 
 from __future__ import annotations
@@ -13,7 +21,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -30,6 +42,8 @@ GAMMA_MODEL = GAMMA / 1.13
 Q0 = (0.0737, 0.8760)
 SETPOINTS = ((0.1287, 0.8688), (0.1737, 0.7978))
 DT, CONTROL_DT, FIELD_GAIN, GAIN = 0.01, 0.5, 0.3, 1.0
+IMPLS = ("eager", "compiled")
+NETWORKS = ("rbf", "cmac", "llm", "mlp", "pda")
 
 
 def numpy_episode(seconds: float) -> np.ndarray:
@@ -63,8 +77,10 @@ def numpy_episode(seconds: float) -> np.ndarray:
     return c
 
 
-def torch_rollout(n: int, seconds: float, device: str, dtype: torch.dtype) -> tuple[float, float]:
-    """One batched rollout of ``n`` episodes; returns (env-steps/s, final c1 of episode 0)."""
+def torch_rollout(
+    n: int, seconds: float, device: str, dtype: torch.dtype, impl: str = "eager"
+) -> tuple[float, float, float]:
+    """One batched rollout of ``n`` episodes; returns (env-steps/s, final c1 error of episode 0 in %, wall s)."""
     plant = Bioreactor(dtype=dtype, device=device)
     model = AnalyticInverse(plant.with_params(gamma=GAMMA_MODEL)).to(device=device, dtype=dtype)
     controller = SDSController(model, ProportionalField(FIELD_GAIN), gain=GAIN, control_dt=CONTROL_DT)
@@ -72,26 +88,66 @@ def torch_rollout(n: int, seconds: float, device: str, dtype: torch.dtype) -> tu
     setpoints = torch.tensor(SETPOINTS, dtype=dtype, device=device).unsqueeze(1).expand(-1, n, -1)
     protocol = Protocol(q0, setpoints, phase_s=seconds / len(SETPOINTS), dt=DT, control_dt=CONTROL_DT)
     with torch.no_grad():
-        result = rollout(plant, controller, protocol, record=False)
-    return result.env_steps_per_s, float(result.phase_end_error_pct[-1, 0, 0])
+        result = rollout(plant, controller, protocol, record=False, compile=impl == "compiled")
+    return result.env_steps_per_s, float(result.phase_end_error_pct[-1, 0, 0]), result.wall_s
 
 
-def main() -> None:
+def compile_time(device: str, dtype: str, n: int = 1024) -> dict[str, float]:
+    """Wall time of a fresh process's first compiled rollout: with an empty Inductor cache, then warm."""
+    times = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache}
+        for label in ("cold", "warm"):
+            probe = [sys.executable, "-m", "sdsnet.bench", "--probe-compile", str(n), "--device", device]
+            out = subprocess.run([*probe, "--dtype", dtype], env=env, capture_output=True, text=True, check=True)
+            times[label] = float(out.stdout.strip().splitlines()[-1])
+    return times
+
+
+def measure_learning(networks: list[str], batches: list[int], device: str) -> list[dict]:
+    """Pairs learnt per second per network and batch (``sdsnet.learnbench``)."""
+    from sdsnet.learnbench import learning_throughput
+
+    rows = []
+    for network in networks:
+        for batch in batches:
+            row = learning_throughput(network, batch, device=device)
+            rows.append({"network": network, "batch": batch, "pairs_per_s": float(row["pairs_per_s"])})
+    return rows
+
+
+def _parse() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--n", type=int, nargs="+", default=[1, 1024, 16384], help="batch sizes")
+    parser.add_argument("--n", type=int, nargs="+", default=[1, 1024, 16384, 65536], help="batch sizes")
+    parser.add_argument("--dtype", nargs="+", default=["float64", "float32"], choices=["float64", "float32"])
+    parser.add_argument("--impl", nargs="+", default=list(IMPLS), choices=IMPLS, help="eager and/or compiled")
     parser.add_argument("--seconds", type=float, default=100.0, help="simulated seconds per episode")
     parser.add_argument("--repeats", type=int, default=3, help="repeats per measurement (median)")
     parser.add_argument("--device", default="cpu", help="cpu | cuda")
-    parser.add_argument("--dtype", default="float64", choices=["float64", "float32"])
     parser.add_argument("--out", default="bench.json", help="where to write the JSON results")
+    parser.add_argument("--learning", nargs="*", default=list(NETWORKS), help="networks whose learning to time")
+    parser.add_argument("--learning-batch", type=int, nargs="+", default=[64, 1024], help="learning batch sizes")
+    parser.add_argument("--no-compile-time", action="store_true", help="skip the cold / warm compile probes")
+    parser.add_argument("--probe-compile", type=int, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if args.seconds <= 0 or args.repeats < 1 or min(args.n) < 1:
-        parser.error("--seconds must be > 0, --repeats >= 1, every --n >= 1")
+    if args.seconds <= 0 or args.repeats < 1 or min(args.n) < 1 or min(args.learning_batch) < 1:
+        parser.error("--seconds must be > 0, --repeats >= 1, every --n and --learning-batch >= 1")
+    unknown = sorted(set(args.learning) - set(NETWORKS))
+    if unknown:
+        parser.error(f"--learning {unknown[0]}: not a network; allowed: {list(NETWORKS)}")
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         parser.error(f"--device {args.device}: CUDA is not available")
-    dtype = getattr(torch, args.dtype)
-    env_steps = round(args.seconds / DT)
+    return args
 
+
+def main() -> None:
+    args = _parse()
+    if args.probe_compile is not None:  # a child process of compile_time: time the first compiled rollout
+        start = time.perf_counter()
+        torch_rollout(args.probe_compile, 2.0, args.device, getattr(torch, args.dtype[0]), "compiled")
+        print(time.perf_counter() - start)
+        return
+    env_steps = round(args.seconds / DT)
     rates = []
     for _ in range(args.repeats):
         start = time.perf_counter()
@@ -99,22 +155,33 @@ def main() -> None:
         rates.append(env_steps / (time.perf_counter() - start))
     baseline = statistics.median(rates)
 
-    torch_rollout(min(args.n), min(args.seconds, 2.0), args.device, dtype)  # warm-up
     results = []
-    for n in args.n:
-        values = [torch_rollout(n, args.seconds, args.device, dtype)[0] for _ in range(args.repeats)]
-        rate = statistics.median(values)
-        results.append(
-            {"n": n, "dtype": args.dtype, "device": args.device, "env_steps_per_s": rate, "ratio": rate / baseline}
-        )
+    for dtype_name in args.dtype:
+        dtype = getattr(torch, dtype_name)
+        for impl in args.impl:
+            for n in args.n:
+                torch_rollout(n, 2.0, args.device, dtype, impl)  # warm-up (and the compile, paid here)
+                values = [torch_rollout(n, args.seconds, args.device, dtype, impl)[0] for _ in range(args.repeats)]
+                rate = statistics.median(values)
+                results.append(
+                    {"n": n, "dtype": dtype_name, "device": args.device, "impl": impl,
+                     "env_steps_per_s": rate, "ratio": rate / baseline}
+                )  # fmt: skip
+    compile_s = {} if args.no_compile_time or "compiled" not in args.impl else compile_time(args.device, args.dtype[0])
+    learning = measure_learning(args.learning, args.learning_batch, args.device) if args.learning else []
 
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, episode = {env_steps} env-steps")
-    print(f"{'method':<34} {'N':>7} {'env-steps/s':>12} {'ratio':>9}")
-    print(f"{'per-episode numpy loop (baseline)':<34} {1:>7} {baseline:>12.3g} {1.0:>8.1f}x")
+    print(f"{'method':<40} {'N':>7} {'env-steps/s':>12} {'ratio':>9}")
+    print(f"{'per-episode numpy loop (baseline)':<40} {1:>7} {baseline:>12.3g} {1.0:>8.1f}x")
     for r in results:
-        label = f"sdsnet batched, {r['dtype']}, {r['device']}"
-        print(f"{label:<34} {r['n']:>7} {r['env_steps_per_s']:>12.3g} {r['ratio']:>8.1f}x")
-    payload = {"baseline_env_steps_per_s": baseline, "results": results}
+        label = f"sdsnet {r['impl']}, {r['dtype']}, {r['device']}"
+        print(f"{label:<40} {r['n']:>7} {r['env_steps_per_s']:>12.3g} {r['ratio']:>8.1f}x")
+    if compile_s:
+        cold, warm = compile_s["cold"], compile_s["warm"]
+        print(f"compile (a fresh process's first compiled rollout): cold {cold:.1f} s, warm {warm:.1f} s")
+    for r in learning:
+        print(f"learning {r['network']:<6} batch {r['batch']:>5}: {r['pairs_per_s']:.3g} pairs/s")
+    payload = {"baseline_env_steps_per_s": baseline, "results": results, "learning": learning, "compile_s": compile_s}
     assert all(math.isfinite(r["env_steps_per_s"]) for r in results)
     Path(args.out).write_text(json.dumps(payload, indent=2) + "\n")
     print(f"wrote {args.out}")

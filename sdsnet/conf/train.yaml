@@ -25,6 +25,8 @@ sim:
   control_dt: 0.5          # control (zero-order-hold) interval (s), an integer multiple of dt
   integrator: euler        # euler (the paper's) | rk4
   measurement_noise: 0.0   # std of Gaussian noise on the measured state (controller inputs)
+  compile: auto            # auto | true | false: run each control interval as one torch.compile-d kernel
+                           # (auto: where the rollout is long enough to pay for the compile; same numbers)
 
 output:
   tensorboard: true
@@ -43,4 +45,4 @@ hydra:
     config:
       override_dirname:
         # left out of the folder names: the search's name, and switches that do not change the results
-        exclude_keys: [hparams_search, output.tensorboard, output.figure, output.checkpoint, threads, experiment.train.progress]
+        exclude_keys: [hparams_search, output.tensorboard, output.figure, output.checkpoint, threads, experiment.train.progress, sim.compile]

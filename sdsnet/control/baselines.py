@@ -186,6 +186,8 @@ class FeedbackErrorLearning(Controller):
     (``u_fb_norm``, ``rejected``, the model's own).
     """
 
+    compilable = False  # it learns inside act
+
     name = "fel"
 
     def __init__(

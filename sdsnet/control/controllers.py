@@ -22,9 +22,15 @@ class Controller(ABC):
     the plant's measured instantaneous velocity (only used when ``needs_velocity``); ``active: (B,)``
     bool marks elements still running (a frozen element's state must not change). ``state_dict``
     / ``load_state_dict`` hold the controller's state as tensors.
+
+    ``act`` must not read tensors back to the host (no ``bool(tensor)``, ``.item()``, boolean-mask
+    indexing), so that a rollout can compile the control interval into one kernel
+    (``sim.compile``); a controller that cannot keep to that (one that learns or draws random
+    numbers inside ``act``) sets ``compilable = False`` and runs eagerly.
     """
 
     needs_velocity: bool = False
+    compilable: bool = True
 
     @abstractmethod
     def reset(self, q0: Tensor) -> None:
@@ -86,6 +92,7 @@ class SDSController(Controller):
         self.model = model
         self.speed_field = speed_field
         self.gain = gain_t
+        self._integrating = bool((gain_t > 0).any())  # read once here, never in the loop (no host sync)
         self.control_dt = float(control_dt)
         self.velocity = velocity
         self.clip = bool(clip)
@@ -122,8 +129,10 @@ class SDSController(Controller):
 
     @property
     def integrating(self) -> bool:
-        """Whether w integrates at all: some Λ > 0 (with Λ = 0 everywhere SDS is the static controller)."""
-        return bool((self.gain > 0).any())
+        """Whether w integrates at all: some Λ > 0 (with Λ = 0 everywhere SDS is the static controller).
+
+        Decided when Λ is set (constructor, ``load_state_dict``), so ``act`` never reads a tensor back."""
+        return self._integrating
 
     def compensation(self, q: Tensor, u_ff: Tensor, qdot_hat: Tensor) -> Tensor:
         """The increment of w over one control interval, ``Δt_c Λ (u_ff − p(q, q̂̇))``: ``(B, m)``.
@@ -165,6 +174,7 @@ class SDSController(Controller):
 
     def load_state_dict(self, state: dict[str, Tensor]) -> None:
         self.gain = state["gain"].clone()
+        self._integrating = bool((self.gain > 0).any())
         self.w = state["w"].clone() if "w" in state else None
         self.q_prev = state["q_prev"].clone() if "q_prev" in state else None
 

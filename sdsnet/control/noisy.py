@@ -39,6 +39,8 @@ class NoisySDS(SDSController):
     ``1/(hold_steps·Δt_c)``); ``generator`` makes the draws reproducible.
     """
 
+    compilable = False  # it draws its noise inside act, from a CPU generator
+
     def __init__(
         self,
         model: InverseModel,
@@ -59,6 +61,7 @@ class NoisySDS(SDSController):
         if int(hold_steps) < 1:
             raise ValueError(f"noise.hold_steps={hold_steps} must be an integer >= 1")
         self.hold_steps = int(hold_steps)
+        self._noisy_integrator = bool((self.integrator_noise > 0).any())
         self.generator = generator if generator is not None else torch.Generator().manual_seed(0)
         self._k = 0
         self._n_q: Tensor | None = None
@@ -75,7 +78,7 @@ class NoisySDS(SDSController):
     @property
     def integrating(self) -> bool:
         """w integrates where some Λ > 0 or where noise enters the integrator."""
-        return super().integrating or bool((self.integrator_noise > 0).any())
+        return super().integrating or self._noisy_integrator
 
     def act(self, q: Tensor, q_star: Tensor, qdot: Tensor | None = None, active: Tensor | None = None) -> Tensor:
         """SDS's update on the measured state ``q + n_k`` (both copies of the model and the velocity

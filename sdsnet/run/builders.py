@@ -354,4 +354,5 @@ def simulate(
             measurement_noise=float(cfg.sim.measurement_noise),
             generator=generator,
             plant_schedule=setup.plant_schedule(),
+            compile=cfg.sim.get("compile", "auto"),
         )

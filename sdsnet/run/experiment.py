@@ -24,6 +24,7 @@ from sdsnet.run.builders import runtime
 from sdsnet.run.checkpoint import CheckpointError, read_checkpoint
 from sdsnet.run.context import RunContext
 from sdsnet.run.rebuild import rebuild_network
+from sdsnet.sim.compiled import check_compile
 
 log = logging.getLogger("sdsnet")
 
@@ -133,7 +134,7 @@ TOP_KEYS = {
     "plant", "network", "controller", "perturbation", "task", "experiment", "sim", "output", "seed", "smoke",
     "resume", "device", "dtype", "threads", "optimized_metric", "checkpoint",
 }  # fmt: skip
-SIM_KEYS = {"dt", "control_dt", "integrator", "measurement_noise"}
+SIM_KEYS = {"dt", "control_dt", "integrator", "measurement_noise", "compile"}
 OUTPUT_KEYS = {"tensorboard", "figure", "checkpoint"}
 SAFE_NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
 
@@ -146,6 +147,7 @@ def check_run_keys(cfg: DictConfig) -> None:
         unknown = sorted(set(node) - allowed)
         if unknown:
             raise ValueError(f"{where}{unknown[0]}: unknown key; allowed: {sorted(allowed)}")
+    check_compile(cfg.sim.get("compile", "auto"))
     name = str(cfg.experiment.name)
     if not SAFE_NAME.match(name) or ".." in name:
         raise ValueError(f"experiment.name={name!r} must be a plain name (letters, digits, _ . + -)")

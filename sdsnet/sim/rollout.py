@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Callable
@@ -13,6 +14,7 @@ from torch import Tensor
 from sdsnet.control.controllers import Controller
 from sdsnet.integrators import get_integrator, substeps
 from sdsnet.plants.base import ControlAffinePlant
+from sdsnet.sim.compiled import compile_context, compiled, use_compiled
 
 
 @dataclass
@@ -68,6 +70,7 @@ class RolloutResult:
       threshold (NaN: not settled by the phase end);
     * ``rms_error_pct: (B, n)`` RMS of the error in % over all control instants;
     * ``diverged: (B,)`` bool, ``diverged_at_s: (B,)`` (NaN if not diverged);
+    * ``compiled``: whether the control interval ran as a compiled kernel (``sim.compile``);
     * with ``record=True``: ``t: (K+1,)``, ``q: (K+1, B, n)``, ``q_star: (K+1, B, n)``,
       ``error_pct: (K+1, B, n)``, ``u: (K, B, m)`` at the control instants (K control intervals).
     """
@@ -79,6 +82,7 @@ class RolloutResult:
     diverged_at_s: Tensor
     env_steps: int
     wall_s: float
+    compiled: bool = False
     t: Tensor | None = None
     q: Tensor | None = None
     q_star: Tensor | None = None
@@ -92,6 +96,64 @@ class RolloutResult:
         return self.env_steps / max(self.wall_s, 1e-12)
 
 
+def interval(
+    plant: ControlAffinePlant,
+    controller: Controller,
+    q: Tensor,
+    q_star: Tensor,
+    scale: Tensor,
+    u_prev: Tensor,
+    active: Tensor,
+    diverged_at: Tensor,
+    last_above: Tensor,
+    sq_sum: Tensor,
+    k: Tensor,
+    noise: Tensor | None,
+    noise_std: float,
+    threshold: float,
+    dt: float,
+    n_sub: int,
+    integrator: str,
+    control_dt: float,
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """One control interval of ``rollout``: metrics at the instant, measure, control, ``n_sub`` substeps.
+
+    Tensors only, no host synchronisation (divergence is a mask), so that ``torch.compile`` makes it
+    one kernel. ``q: (B, n)`` the true state, ``k: ()`` long the index of this control instant,
+    ``last_above: (B, n)`` long the last instant whose |error| was at or above ``threshold``,
+    ``noise: (B, n)`` standard normal sensor noise (or ``None``). Returns the next ``(q, u, active,
+    diverged_at, last_above, sq_sum, k + 1, err)`` with ``err: (B, n)`` the error in % at this instant.
+    """
+    err = 100.0 * (q - q_star) / scale
+    last_above = torch.where(err.abs() >= threshold, k, last_above)
+    sq_sum = sq_sum + err.square()
+    measured = q if noise is None else q + noise_std * noise
+    qdot = plant.f(q, u_prev) if controller.needs_velocity else None
+    u = controller.act(measured, q_star, qdot=qdot, active=active)
+    bad_u = ~torch.isfinite(u).all(dim=-1) & active
+    u = torch.where(active.unsqueeze(-1) & ~bad_u.unsqueeze(-1), plant.clip(u), torch.zeros_like(u))
+    q_new = plant.advance(q, u, dt, n_sub, integrator)
+    bad = (bad_u | ~plant.in_domain(q_new)) & active
+    k = k + 1
+    when = (k.to(torch.float64) * control_dt).to(diverged_at.dtype)  # as (k + 1) Δt_c in Python, then rounded
+    diverged_at = torch.where(bad, when, diverged_at)
+    active = active & ~bad
+    q = torch.where(active.unsqueeze(-1), q_new, q)
+    return q, u, active, diverged_at, last_above, sq_sum, k, err
+
+
+def _noise_chunks(generator: torch.Generator | None, shape: tuple[int, ...], steps: int, like: Tensor):  # noqa: ANN202
+    """Standard normal sensor noise for ``steps`` instants, drawn on the CPU one instant at a time
+    (the same stream whatever the chunking) and moved to ``like``'s device a chunk at a time."""
+    per_chunk = max(1, (1 << 22) // max(1, math.prod(shape)))
+    done = 0
+    while done < steps:
+        size = min(per_chunk, steps - done)
+        draws = [torch.randn(shape, generator=generator, dtype=like.dtype, device="cpu") for _ in range(size)]
+        yield from torch.stack(draws).to(like.device).unbind(0)
+        done += size
+
+
 def rollout(
     plant: ControlAffinePlant,
     controller: Controller,
@@ -100,6 +162,7 @@ def rollout(
     measurement_noise: float = 0.0,
     generator: torch.Generator | None = None,
     plant_schedule: Callable[[float], dict[str, Tensor] | None] | None = None,
+    compile: bool | str = False,
 ) -> RolloutResult:
     """Simulate B closed-loop episodes at once: measure → control → hold u for ``control_dt``.
 
@@ -113,6 +176,11 @@ def rollout(
     ``plant_schedule(t)`` (optional) is called at every control instant ``t`` and returns parameter
     overrides of the true plant from then on (e.g. a payload grasped at 2 s, released at 4 s,
     per batch element), or ``None`` for no change; the controller is not told.
+
+    ``compile`` (``sim.compile``): ``True`` runs each control interval (``interval``) as one
+    ``torch.compile``-d kernel, ``False`` eagerly, ``"auto"`` compiles where the work pays for it
+    (``sdsnet.sim.compiled``). Both give the same numbers to rounding; the loop reads nothing back
+    from the device until the end.
     """
     protocol.validate(plant)
     if not (math.isfinite(measurement_noise) and measurement_noise >= 0):
@@ -124,13 +192,15 @@ def rollout(
     n_phases, batch, n = setpoints.shape
     per_phase = protocol.steps_per_phase
     threshold = protocol.settle_threshold_pct
+    use_compile = use_compiled(compile, controller, batch, n_phases * per_phase, n_sub)
+    fast = compiled(interval) if use_compile else interval
 
     active = torch.ones(batch, dtype=torch.bool, device=q.device)
     diverged_at = torch.full((batch,), math.nan, dtype=q.dtype, device=q.device)
     phase_end = torch.empty(n_phases, batch, n, dtype=q.dtype, device=q.device)
     settle = torch.empty(n_phases, batch, n, dtype=q.dtype, device=q.device)
     sq_sum = torch.zeros(batch, n, dtype=q.dtype, device=q.device)
-    samples = 0
+    k_t = torch.zeros((), dtype=torch.long, device=q.device)
     rec_t, rec_q, rec_qs, rec_e, rec_u = [], [], [], [], []
     u_prev = torch.zeros(batch, plant.m, dtype=q.dtype, device=q.device)
 
@@ -138,56 +208,45 @@ def rollout(
     controller.reset(q)
     start = time.perf_counter()
     k = 0
-    for p in range(n_phases):
-        q_star = setpoints[p]
-        scale = plant.error_scale(q_star)
-        last_above = torch.full((batch, n), -1, dtype=torch.long, device=q.device)
-        for j in range(per_phase + 1):
+    with compile_context() if use_compile else contextlib.nullcontext():
+        for p in range(n_phases):
+            q_star = setpoints[p]
+            scale = plant.error_scale(q_star)
+            last_above = torch.full((batch, n), k - 1, dtype=torch.long, device=q.device)
+            noises = _noise_chunks(generator, tuple(q.shape), per_phase, q) if measurement_noise > 0 else None
+            for _ in range(per_phase):
+                if record:
+                    rec_t.append(k * dtc)
+                    rec_q.append(q)
+                    rec_qs.append(q_star)
+                if plant_schedule is not None:
+                    overrides = plant_schedule(k * dtc)
+                    if overrides is not None:
+                        plant = base_plant.with_params(**overrides)
+                noise = next(noises) if noises is not None else None
+                step = fast if k > 0 else interval  # the first act (no previous state) runs once: not compiled
+                q, u_prev, active, diverged_at, last_above, sq_sum, k_t, err = step(
+                    plant, controller, q, q_star, scale, u_prev, active, diverged_at, last_above, sq_sum, k_t,
+                    noise, measurement_noise, threshold, dt, n_sub, protocol.integrator, dtc,
+                )  # fmt: skip
+                if record:
+                    rec_e.append(err)
+                    rec_u.append(u_prev)
+                k += 1
+            # phase end: measured against this phase's set-point (the next phase measures q again)
             err = 100.0 * (q - q_star) / scale
-            last_above = torch.where(err.abs() >= threshold, j, last_above)
-            if j == per_phase:  # phase end: measured against this phase's set-point
-                phase_end[p] = err
-                break
-            sq_sum += err.square()
-            samples += 1
-            if record:
-                rec_t.append(k * dtc)
-                rec_q.append(q.clone())
-                rec_qs.append(q_star.clone())
-                rec_e.append(err)
-            if plant_schedule is not None:
-                overrides = plant_schedule(k * dtc)
-                if overrides is not None:
-                    plant = base_plant.with_params(**overrides)
-            measured = q
-            if measurement_noise > 0:
-                noise = torch.randn(q.shape, generator=generator, dtype=q.dtype, device="cpu").to(q.device)
-                measured = q + measurement_noise * noise
-            qdot = plant.f(q, u_prev) if controller.needs_velocity else None
-            u = controller.act(measured, q_star, qdot=qdot, active=active)
-            bad_u = ~torch.isfinite(u).all(dim=-1) & active
-            u = torch.where(active.unsqueeze(-1) & ~bad_u.unsqueeze(-1), plant.clip(u), torch.zeros_like(u))
-            q_new = plant.advance(q, u, dt, n_sub, protocol.integrator)
-            bad = (bad_u | ~plant.in_domain(q_new)) & active
-            if bool(bad.any()):
-                diverged_at = torch.where(bad, torch.full_like(diverged_at, (k + 1) * dtc), diverged_at)
-                active = active & ~bad
-            q = torch.where(active.unsqueeze(-1), q_new, q)
-            u_prev = u
-            if record:
-                rec_u.append(u.clone())
-            k += 1
-        settle[p] = torch.where(
-            last_above >= per_phase, torch.full_like(settle[p], math.nan), (last_above + 1).to(q.dtype) * dtc
-        )
+            phase_end[p] = err
+            last_above = torch.where(err.abs() >= threshold, k, last_above)
+            settled = (last_above - (k - per_phase) + 1).to(q.dtype) * dtc
+            settle[p] = torch.where(last_above >= k, torch.full_like(settle[p], math.nan), settled)
     # the final state, against the last set-point
     err = 100.0 * (q - setpoints[-1]) / plant.error_scale(setpoints[-1])
-    sq_sum += err.square()
-    samples += 1
+    sq_sum = sq_sum + err.square()
+    samples = k + 1
     if record:
         rec_t.append(k * dtc)
-        rec_q.append(q.clone())
-        rec_qs.append(setpoints[-1].clone())
+        rec_q.append(q)
+        rec_qs.append(setpoints[-1])
         rec_e.append(err)
     if q.device.type == "cuda":
         torch.cuda.synchronize(q.device)
@@ -203,6 +262,7 @@ def rollout(
         diverged_at_s=diverged_at,
         env_steps=batch * k * n_sub,
         wall_s=wall,
+        compiled=use_compile,
     )
     if record:
         result.t = torch.tensor(rec_t, dtype=q.dtype, device=q.device)

@@ -1,0 +1,77 @@
+"""When and how a rollout compiles its control interval (``sim.compile: auto | true | false``).
+
+One control interval — measurement, controller step, the ``control_dt / dt`` substeps of the plant
+and the rollout's bookkeeping (error, RMS sum, settle index, divergence mask) — is one function of
+tensors (``sdsnet.sim.rollout.interval``) with no host synchronisation. ``torch.compile`` turns it into
+one fused kernel per batch size (``dynamic=False``), paid once per process and shape; Inductor's FX
+graph cache (on by default, ``TORCHINDUCTOR_CACHE_DIR``) makes a second process start faster.
+
+``auto`` compiles only where the work pays for the compile: when the eager rollout is predicted to
+take at least ``AUTO_MIN_EAGER_S`` seconds (a model with two constants measured with
+``scripts/bench.py`` on the 2-core development machine: the per-interval dispatch cost at N = 1 and
+the eager env-step rate at large N). The main job's rollouts (a few hundred intervals of a few
+episodes) stay eager; a robustness sweep over 10⁶ plants compiles.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+COMPILE_CHOICES = ("auto", True, False)
+
+# measured with scripts/bench.py (2 cores, float64, fig3 bioreactor loop, eager path)
+EAGER_INTERVAL_S = 1.5e-3  # one control interval at N = 1: per-op dispatch of ~50 substeps
+EAGER_ENV_STEPS_PER_S = 1.1e8  # N = 16384: the memory-bound eager rate
+AUTO_MIN_EAGER_S = 20.0  # compile when eager would take longer than a compile (~15-25 s cold, less warm)
+
+RECOMPILE_LIMIT = 64  # shapes x controllers x plants a process may compile before falling back to eager
+
+
+def check_compile(value: object) -> bool | str:
+    """``sim.compile`` as ``"auto"``, ``True`` or ``False``; ``ValueError`` naming the allowed values."""
+    if isinstance(value, str) and value.lower() in ("auto", "true", "false"):
+        return {"auto": "auto", "true": True, "false": False}[value.lower()]
+    if value is None or isinstance(value, bool):
+        return "auto" if value is None else value
+    raise ValueError(f"sim.compile={value!r} is not known; allowed: auto, true, false")
+
+
+def predicted_eager_s(batch: int, intervals: int, substeps: int) -> float:
+    """Seconds the eager rollout of ``batch`` episodes over ``intervals`` control intervals should take."""
+    return intervals * EAGER_INTERVAL_S + batch * intervals * substeps / EAGER_ENV_STEPS_PER_S
+
+
+def use_compiled(choice: bool | str, controller: object, batch: int, intervals: int, substeps: int) -> bool:
+    """Whether a rollout compiles its interval; ``ValueError`` if ``true`` is asked of a controller that cannot be.
+
+    A controller with ``compilable = False`` (one that learns or draws random numbers inside ``act``)
+    runs eagerly under ``auto``.
+    """
+    choice = check_compile(choice)
+    compilable = getattr(controller, "compilable", True)
+    if choice is True and not compilable:
+        raise ValueError(
+            f"sim.compile=true: {type(controller).__name__} cannot be compiled (it learns or draws random "
+            "numbers inside act); use sim.compile=auto or false"
+        )
+    if choice == "auto":
+        return compilable and predicted_eager_s(batch, intervals, substeps) >= AUTO_MIN_EAGER_S
+    return bool(choice)
+
+
+_COMPILED: dict[int, Callable] = {}
+
+
+def compiled(fn: Callable) -> Callable:
+    """``torch.compile(fn, dynamic=False)``, made once per function and kept for the process."""
+    key = id(fn)
+    if key not in _COMPILED:
+        _COMPILED[key] = torch.compile(fn, dynamic=False)
+    return _COMPILED[key]
+
+
+def compile_context():  # noqa: ANN201 - a context manager
+    """Dynamo settings for a compiled rollout: room for one graph per batch size, plant and controller."""
+    return torch._dynamo.config.patch(recompile_limit=RECOMPILE_LIMIT, accumulated_recompile_limit=4 * RECOMPILE_LIMIT)

@@ -1,0 +1,124 @@
+"""The compiled rollout (``sim.compile``): the same numbers as eager for every plant and controller,
+one kernel per control interval (no graph break), and the ``auto`` policy.
+
+Oracle: the eager rollout. Tolerance: float64 errors in % within 1e-9 percentage points (the two
+paths differ only by the order of floating-point operations inside a fused kernel), the same diverged
+set and the same divergence instants (exact: multiples of Δt_c).
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from conftest import compose_cfg
+
+from sdsnet.control import ProportionalField, SDSController
+from sdsnet.control.noisy import NoisySDS
+from sdsnet.models import AnalyticInverse
+from sdsnet.plants import Bioreactor
+from sdsnet.run.builders import simulate
+from sdsnet.run.experiment import make_experiment
+from sdsnet.sim import Protocol, rollout
+from sdsnet.sim.compiled import AUTO_MIN_EAGER_S, check_compile, predicted_eager_s, use_compiled
+
+PCT_TOL = 1e-9
+
+
+def _both_ways(*overrides: str):  # noqa: ANN202
+    """The experiment's own rollout (its setup, noise and events), eager and compiled."""
+    cfg = compose_cfg(list(overrides))
+    experiment = make_experiment(cfg)
+    setup = getattr(experiment, "twin_setup", None) or experiment.setup
+    results = []
+    for choice in (False, True):
+        run_cfg = cfg.copy()
+        run_cfg.sim.compile = choice
+        results.append(simulate(run_cfg, setup, generator=torch.Generator().manual_seed(0)))
+    return results
+
+
+def _assert_same(eager, fast) -> None:  # noqa: ANN001
+    assert not eager.compiled and fast.compiled
+    assert torch.equal(eager.diverged, fast.diverged)
+    torch.testing.assert_close(fast.diverged_at_s, eager.diverged_at_s, rtol=0, atol=0, equal_nan=True)
+    for name in ("phase_end_error_pct", "rms_error_pct", "error_pct"):
+        a, b = getattr(eager, name), getattr(fast, name)
+        torch.testing.assert_close(b, a, rtol=0, atol=PCT_TOL, equal_nan=True, msg=name)
+    torch.testing.assert_close(fast.settle_time_s, eager.settle_time_s, rtol=0, atol=1e-12, equal_nan=True)
+    torch.testing.assert_close(fast.u, eager.u, rtol=1e-9, atol=1e-12, equal_nan=True)
+
+
+def test_fig3_compiled_equals_eager():
+    eager, fast = _both_ways("experiment=fig3")
+    _assert_same(eager, fast)
+    assert float(fast.phase_end_error_pct.abs().max()) > 1.0  # the static case's large error is there too
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ["experiment=fig3_clipped"],
+        ["experiment=gain_limit"],  # some gains diverge: same elements, same instants
+        ["experiment=arm_grasp", "plant=arm"],  # payload events mid-episode, a second-order plant
+        ["experiment=fig3", "sim.measurement_noise=0.001"],  # sensor noise: the same draws
+        ["experiment=fig3", "dtype=float32"],
+        ["experiment=fig3", "sim.integrator=rk4"],
+    ],
+    ids=["fig3_clipped", "gain_limit", "arm_grasp", "noisy", "float32", "rk4"],
+)
+def test_compiled_equals_eager_everywhere(overrides):
+    eager, fast = _both_ways(*overrides)
+    if "dtype=float32" in overrides:  # float32 rounding: the same to single precision
+        torch.testing.assert_close(fast.phase_end_error_pct, eager.phase_end_error_pct, rtol=0, atol=1e-3)
+        assert torch.equal(eager.diverged, fast.diverged)
+        return
+    _assert_same(eager, fast)
+    if "experiment=gain_limit" in overrides:
+        assert bool(eager.diverged.any()) and not bool(eager.diverged.all())
+
+
+def _fig3_loop(batch: int, controller_cls=SDSController, **kwargs):  # noqa: ANN001, ANN202
+    plant = Bioreactor()
+    model = AnalyticInverse(plant.with_params(gamma=0.48 / 1.13))
+    controller = controller_cls(model, ProportionalField(0.3), gain=1.0, control_dt=0.5, **kwargs)
+    q0 = torch.tensor([[0.0737, 0.8760]]).expand(batch, -1).double()
+    setpoints = torch.tensor([[[0.1287, 0.8688]], [[0.1737, 0.7978]]]).double().expand(-1, batch, -1)
+    return plant, controller, Protocol(q0, setpoints, phase_s=5.0)
+
+
+def test_interval_compiles_without_graph_break():
+    """The bioreactor's SDS interval (controller + 50 fused Euler substeps + metrics) is one graph."""
+    torch._dynamo.utils.counters.clear()
+    plant, controller, protocol = _fig3_loop(3)
+    with torch.no_grad():
+        result = rollout(plant, controller, protocol, record=False, compile=True)
+    assert result.compiled and not bool(result.diverged.any())
+    assert dict(torch._dynamo.utils.counters["graph_break"]) == {}
+
+
+def test_auto_policy_and_clear_errors():
+    # auto: a main-job sized rollout stays eager; a 10^6-plant robustness sweep compiles
+    assert predicted_eager_s(4, 200, 50) < AUTO_MIN_EAGER_S
+    assert predicted_eager_s(1_000_000, 200, 50) > AUTO_MIN_EAGER_S
+    plant, controller, _ = _fig3_loop(1)
+    assert not use_compiled("auto", controller, 4, 200, 50)
+    assert use_compiled("auto", controller, 1_000_000, 200, 50)
+    assert use_compiled(True, controller, 1, 1, 1) and not use_compiled(False, controller, 10**6, 10**4, 50)
+    # a controller that draws noise inside act runs eagerly under auto and is refused under true
+    _, noisy, protocol = _fig3_loop(2, NoisySDS, input_noise=0.001)
+    assert not use_compiled("auto", noisy, 1_000_000, 200, 50)
+    with pytest.raises(ValueError, match="sim.compile=true: NoisySDS cannot be compiled"):
+        rollout(plant, noisy, protocol, compile=True)
+    assert check_compile("true") is True and check_compile("auto") == "auto" and check_compile(False) is False
+    with pytest.raises(ValueError, match=r"sim.compile='maybe' is not known; allowed: auto, true, false"):
+        check_compile("maybe")
+
+
+def test_bad_compile_value_fails_before_work(tmp_path):
+    from sdsnet.run import train
+
+    cfg = compose_cfg(["experiment=fig3", "sim.compile=sometimes"], tmp_path)
+    with pytest.raises(ValueError, match="sim.compile='sometimes'"):
+        train(cfg, tmp_path)
+    assert not (tmp_path / "metrics.json").exists()
