@@ -41,11 +41,16 @@ def _assert_same(eager, fast) -> None:  # noqa: ANN001
     assert not eager.compiled and fast.compiled
     assert torch.equal(eager.diverged, fast.diverged)
     torch.testing.assert_close(fast.diverged_at_s, eager.diverged_at_s, rtol=0, atol=0, equal_nan=True)
-    for name in ("phase_end_error_pct", "rms_error_pct", "error_pct"):
+    for name in ("phase_end_error_pct", "rms_error_pct"):
         a, b = getattr(eager, name), getattr(fast, name)
         torch.testing.assert_close(b, a, rtol=0, atol=PCT_TOL, equal_nan=True, msg=name)
     torch.testing.assert_close(fast.settle_time_s, eager.settle_time_s, rtol=0, atol=1e-12, equal_nan=True)
-    torch.testing.assert_close(fast.u, eager.u, rtol=1e-9, atol=1e-12, equal_nan=True)
+    # the recorded trajectories of the episodes that stayed bounded (a diverging one amplifies the
+    # last-bit differences on its way out: there only the instant it left is compared, above)
+    kept = ~eager.diverged
+    a, b = eager.error_pct[:, kept], fast.error_pct[:, kept]
+    torch.testing.assert_close(b, a, rtol=0, atol=PCT_TOL, equal_nan=True, msg="error_pct")
+    torch.testing.assert_close(fast.u[:, kept], eager.u[:, kept], rtol=1e-9, atol=1e-12, equal_nan=True)
 
 
 def test_fig3_compiled_equals_eager():
@@ -122,3 +127,19 @@ def test_bad_compile_value_fails_before_work(tmp_path):
     with pytest.raises(ValueError, match="sim.compile='sometimes'"):
         train(cfg, tmp_path)
     assert not (tmp_path / "metrics.json").exists()
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_cuda_compiled_equals_eager_and_cpu():
+    """On CUDA the compiled interval (no host round trip inside it) matches the eager CUDA rollout and the CPU one."""
+    runs = {}
+    for device, choice in (("cpu", False), ("cuda", False), ("cuda", True)):
+        cfg = compose_cfg(["experiment=fig3", f"device={device}"])
+        setup = make_experiment(cfg).setup
+        run_cfg = cfg.copy()
+        run_cfg.sim.compile = choice
+        runs[device, choice] = simulate(run_cfg, setup, generator=torch.Generator().manual_seed(0))
+    _assert_same(runs["cuda", False], runs["cuda", True])
+    cpu, cuda = runs["cpu", False].phase_end_error_pct, runs["cuda", True].phase_end_error_pct.cpu()
+    torch.testing.assert_close(cuda, cpu, rtol=0, atol=1e-9)
