@@ -229,8 +229,8 @@ class ControlAffinePlant(ABC):
 
     def in_domain(self, q: Tensor) -> Tensor:
         """``(B,)`` bool: finite and strictly inside the domain box."""
-        inside = (q > self._domain_low) & (q < self._domain_high)
-        return inside.all(dim=-1) & torch.isfinite(q).all(dim=-1)
+        inside = (q > self._domain_low) & (q < self._domain_high) & torch.isfinite(q)
+        return all_columns(inside)
 
     def error_scale(self, q_star: Tensor) -> Tensor:
         """Denominator of the error in percent ``100 (q − q*)/scale``: ``q*``, or 1 where ``q* = 0``."""
@@ -251,6 +251,27 @@ class ControlAffinePlant(ABC):
     def __repr__(self) -> str:
         shown = {k: (v.tolist() if v.numel() <= 4 else f"tensor{tuple(v.shape)}") for k, v in self.params.items()}
         return f"{type(self).__name__}({shown})"
+
+
+def stack_columns(columns: Sequence[Tensor]) -> Tensor:
+    """``torch.stack(columns, dim=-1)`` of k ``(B,)`` columns: ``(B, k)``. Inside ``torch.compile``
+    the result is laid out column-major (a transposed ``(k, B)``), so that a buffer Inductor keeps
+    between the fused loops is read contiguously along the batch and the loop over B vectorises."""
+    if not torch.compiler.is_compiling():
+        return torch.stack(tuple(columns), dim=-1)
+    return torch.stack(tuple(columns), dim=0).transpose(0, 1)
+
+
+def all_columns(x: Tensor) -> Tensor:
+    """``x.all(dim=-1)`` for a bool ``(..., k)``; inside ``torch.compile`` as ``k − 1`` elementwise ands,
+    so that the compiled control interval stays one pointwise loop over the batch (a reduction over
+    the last dimension would split it and materialise its operands)."""
+    if not torch.compiler.is_compiling():
+        return x.all(dim=-1)
+    out = x[..., 0]
+    for j in range(1, x.shape[-1]):
+        out = out & x[..., j]
+    return out
 
 
 def as_dtype(dtype: torch.dtype | str) -> torch.dtype:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from sdsnet.plants.base import ControlAffinePlant
+from sdsnet.plants.base import ControlAffinePlant, stack_columns
 
 
 class Bioreactor(ControlAffinePlant):
@@ -39,7 +39,7 @@ class Bioreactor(ControlAffinePlant):
 
     def b(self, q: Tensor) -> Tensor:
         g, k = self.growth(q)
-        return torch.stack((g, g * k), dim=-1)
+        return stack_columns((g, g * k))
 
     def A(self, q: Tensor) -> Tensor:
         c1, c2 = q[..., 0], q[..., 1]
@@ -53,7 +53,7 @@ class Bioreactor(ControlAffinePlant):
         g, k = self.growth(q)
         flow = u[..., 0] + u[..., 1]
         s = self.param("S").reshape(-1)
-        return torch.stack((g - c1 * flow, g * k - c2 * flow + s * u[..., 1]), dim=-1)
+        return stack_columns((g - c1 * flow, g * k - c2 * flow + s * u[..., 1]))
 
     def advance(self, q: Tensor, u: Tensor, dt: float, steps: int, method: str = "euler") -> Tensor:
         """Fused explicit Euler over one control interval (the hot loop of every bioreactor run).
@@ -80,7 +80,7 @@ class Bioreactor(ControlAffinePlant):
             c2_next.addcmul_(g / (bp1 - c2), dbp1)
             c1 = torch.add(c1 * a, g, alpha=dt)
             c2 = c2_next
-        return torch.stack((c1, c2), dim=-1)
+        return stack_columns((c1, c2))
 
     def solve_input(self, q: Tensor, r: Tensor) -> Tensor:
         """Closed form of ``A⁻¹ r``: ``v = (r2 − (c2/c1) r1)/S``, ``u = −r1/c1 − v``."""
@@ -88,7 +88,7 @@ class Bioreactor(ControlAffinePlant):
         s = self.param("S").reshape(-1)
         v = (r[..., 1] - c2 / c1 * r[..., 0]) / s
         u = -r[..., 0] / c1 - v
-        return torch.stack((u, v), dim=-1)
+        return stack_columns((u, v))
 
     # ----------------------------------------------------------------- steady states (SPEC §1.3)
     def equilibrium_controls(self, q_star: Tensor) -> Tensor:

@@ -13,7 +13,7 @@ from torch import Tensor
 
 from sdsnet.control.controllers import Controller
 from sdsnet.integrators import get_integrator, substeps
-from sdsnet.plants.base import ControlAffinePlant
+from sdsnet.plants.base import ControlAffinePlant, all_columns
 from sdsnet.sim.compiled import compile_context, compiled, use_compiled
 
 
@@ -115,6 +115,7 @@ def interval(
     n_sub: int,
     integrator: str,
     control_dt: float,
+    layout: Callable[[Tensor], Tensor] | None = None,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
     """One control interval of ``rollout``: metrics at the instant, measure, control, ``n_sub`` substeps.
 
@@ -123,6 +124,8 @@ def interval(
     ``last_above: (B, n)`` long the last instant whose |error| was at or above ``threshold``,
     ``noise: (B, n)`` standard normal sensor noise (or ``None``). Returns the next ``(q, u, active,
     diverged_at, last_above, sq_sum, k + 1, err)`` with ``err: (B, n)`` the error in % at this instant.
+    ``layout`` (optional) is applied to the returned state and control (the compiled path keeps them
+    column-major, see ``columns``).
     """
     err = 100.0 * (q - q_star) / scale
     last_above = torch.where(err.abs() >= threshold, k, last_above)
@@ -130,7 +133,7 @@ def interval(
     measured = q if noise is None else q + noise_std * noise
     qdot = plant.f(q, u_prev) if controller.needs_velocity else None
     u = controller.act(measured, q_star, qdot=qdot, active=active)
-    bad_u = ~torch.isfinite(u).all(dim=-1) & active
+    bad_u = ~all_columns(torch.isfinite(u)) & active
     u = torch.where(active.unsqueeze(-1) & ~bad_u.unsqueeze(-1), plant.clip(u), torch.zeros_like(u))
     q_new = plant.advance(q, u, dt, n_sub, integrator)
     bad = (bad_u | ~plant.in_domain(q_new)) & active
@@ -139,7 +142,25 @@ def interval(
     diverged_at = torch.where(bad, when, diverged_at)
     active = active & ~bad
     q = torch.where(active.unsqueeze(-1), q_new, q)
+    if layout is not None:
+        q, u = layout(q), layout(u)
     return q, u, active, diverged_at, last_above, sq_sum, k, err
+
+
+def columns(x: Tensor) -> Tensor:
+    """``x: (B, k)`` with the same values, laid out column-major (strides ``(1, B)``).
+
+    The compiled path keeps every ``(B, k)`` tensor that crosses the kernel's boundary (state,
+    control, set-point, the controller's state) in this layout, so that the kernel's loads are
+    contiguous along the batch and Inductor vectorises the loop over B (a row-major ``(B, 2)`` load
+    is strided and makes the whole fused loop scalar: 7x slower in float64 on AVX-512).
+    """
+    return x.t().contiguous().t() if x.dim() == 2 else x
+
+
+def _columns_state(controller: Controller) -> None:
+    """The controller's state tensors (through its ``state_dict`` contract) laid out by ``columns``."""
+    controller.load_state_dict({key: columns(value) for key, value in controller.state_dict().items()})
 
 
 def _noise_chunks(generator: torch.Generator | None, shape: tuple[int, ...], steps: int, like: Tensor):  # noqa: ANN202
@@ -206,13 +227,17 @@ def rollout(
 
     base_plant = plant
     controller.reset(q)
+    layout = columns if use_compile else None
+    if use_compile:
+        q, u_prev, sq_sum = columns(q), columns(u_prev), columns(sq_sum)
+        _columns_state(controller)
     start = time.perf_counter()
     k = 0
     with compile_context() if use_compile else contextlib.nullcontext():
         for p in range(n_phases):
-            q_star = setpoints[p]
+            q_star = setpoints[p] if layout is None else layout(setpoints[p])
             scale = plant.error_scale(q_star)
-            last_above = torch.full((batch, n), k - 1, dtype=torch.long, device=q.device)
+            last_above = torch.full_like(q, k - 1, dtype=torch.long)
             noises = _noise_chunks(generator, tuple(q.shape), per_phase, q) if measurement_noise > 0 else None
             for _ in range(per_phase):
                 if record:
@@ -224,10 +249,12 @@ def rollout(
                     if overrides is not None:
                         plant = base_plant.with_params(**overrides)
                 noise = next(noises) if noises is not None else None
+                if noise is not None and layout is not None:
+                    noise = layout(noise)
                 step = fast if k > 0 else interval  # the first act (no previous state) runs once: not compiled
                 q, u_prev, active, diverged_at, last_above, sq_sum, k_t, err = step(
                     plant, controller, q, q_star, scale, u_prev, active, diverged_at, last_above, sq_sum, k_t,
-                    noise, measurement_noise, threshold, dt, n_sub, protocol.integrator, dtc,
+                    noise, measurement_noise, threshold, dt, n_sub, protocol.integrator, dtc, layout,
                 )  # fmt: skip
                 if record:
                     rec_e.append(err)
