@@ -89,6 +89,7 @@ class TwoLinkArm(MechanicalPlant):
         self.domain_low = (-self.max_angle,) * 2 + (-self.max_speed,) * 2
         self.domain_high = (self.max_angle,) * 2 + (self.max_speed,) * 2
         super().__init__(params, u_low=u_low, u_high=u_high, dtype=dtype, device=device)
+        self._friction = bool((self.params["friction"] != 0).any())  # whether the friction terms enter
         for name in self.nonnegative:
             t = self.params[name]
             if bool((t < 0).any()):
@@ -161,17 +162,22 @@ class TwoLinkArm(MechanicalPlant):
         Cached until a parameter tensor is replaced or changed in place (an analytic model
         re-reads its buffers on every call; the cache keeps that cheap).
         """
+        if torch.compiler.is_compiling():  # traced into the compiled interval once: no cache (versions are data)
+            return self._compute_constants()
         tensors = tuple(self.params.values())
         versions = tuple(v._version for v in tensors)
         cached = getattr(self, "_cache", None)
         # identity, not id(): the cache holds the tensors, so a freed id cannot be reused by a new one
         if cached is not None and cached[1] == versions and all(a is b for a, b in zip(cached[0], tensors)):
             return cached[2]
-        alpha, beta, delta, gamma1, gamma2 = self.inertia_terms()
-        g = self._col("g")
-        value = (alpha, beta, delta, g * gamma1, g * gamma2, self._col("friction"))
+        value = self._compute_constants()
         self._cache = (tensors, versions, value, bool((self.params["friction"] != 0).any()))
         return value
+
+    def _compute_constants(self) -> tuple[Tensor, ...]:
+        alpha, beta, delta, gamma1, gamma2 = self.inertia_terms()
+        g = self._col("g")
+        return (alpha, beta, delta, g * gamma1, g * gamma2, self._col("friction"))
 
     @staticmethod
     def _accel(
@@ -199,6 +205,8 @@ class TwoLinkArm(MechanicalPlant):
         return torch.stack((a1, a2), dim=-1)
 
     def _has_friction(self) -> bool:
+        if torch.compiler.is_compiling():  # a Python branch: decided from the parameters, not read from a tensor
+            return self._friction
         self._constants()
         return self._cache[3]
 

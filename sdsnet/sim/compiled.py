@@ -26,6 +26,9 @@ EAGER_INTERVAL_S = 1.5e-3  # one control interval at N = 1: per-op dispatch of ~
 EAGER_ENV_STEPS_PER_S = 1.1e8  # N = 16384: the memory-bound eager rate
 AUTO_MIN_EAGER_S = 20.0  # compile when eager would take longer than a compile (~15-25 s cold, less warm)
 
+# the generated wrapper's per-call checks of every input's sizes and alignment are most of a call's
+# cost at N = 1 (~1 µs per input, 20+ inputs); dynamo's guards already pin shapes and dtypes
+INDUCTOR_OPTIONS = {"size_asserts": False, "alignment_asserts": False, "scalar_asserts": False}
 RECOMPILE_LIMIT = 64  # shapes x controllers x plants a process may compile before falling back to eager
 
 
@@ -68,7 +71,7 @@ def compiled(fn: Callable) -> Callable:
     """``torch.compile(fn, dynamic=False)``, made once per function and kept for the process."""
     key = id(fn)
     if key not in _COMPILED:
-        _COMPILED[key] = torch.compile(fn, dynamic=False)
+        _COMPILED[key] = torch.compile(fn, dynamic=False, options=INDUCTOR_OPTIONS)
     return _COMPILED[key]
 
 
