@@ -321,6 +321,58 @@ def test_pairs_outside_the_region_are_not_learnt(name, input):
         assert torch.equal(a[key], b[key]), key
 
 
+@pytest.mark.parametrize(("name", "input"), ALL, ids=ALL_IDS)
+def test_masked_pairs_are_left_out_without_reading_back(name, input):
+    """``update_tensors(..., mask)``: the step of the unmasked pairs alone (rows of inactive plants are left
+    out without indexing); the statistics stay tensors; an empty mask changes and counts nothing."""
+    net = make(name, input)
+    train(net, 2)
+    twin = make(name, input)
+    twin.load_state_dict(net.state_dict())
+    q, qdot, u = sample(torch.Generator().manual_seed(13), 48)
+    mask = torch.rand(48, generator=torch.Generator().manual_seed(14)) < 0.6
+    u[~mask] = math.nan  # whatever the masked rows hold
+    stats = net.update_tensors(q, qdot, u, mask=mask)
+    assert all(isinstance(v, torch.Tensor) for v in stats.values()) and float(stats["rejected"]) == 0.0
+    twin.update(q[mask], qdot[mask], u[mask])
+    a, b = tensors(net), tensors(twin)
+    for key in a:
+        # the same step; the sums over the batch may group differently (matrix products) by an ulp
+        torch.testing.assert_close(a[key], b[key], rtol=1e-12, atol=1e-15, msg=key)
+    before = {k: v.clone() for k, v in tensors(net).items()}
+    assert float(net.update_tensors(q, qdot, u, mask=torch.zeros(48, dtype=torch.bool))["rejected"]) == 0.0
+    for key, value in tensors(net).items():
+        assert torch.equal(value, before[key]), key
+
+
+class _OldStyle(LearnedInverse):
+    """A network written to the older contract: ``learn(q, qdot, u)``, no mask, no journal."""
+
+    def __init__(self) -> None:
+        super().__init__(2, 2, LOW, HIGH)
+        self.register_buffer("w", torch.zeros(2, 2, dtype=F64))
+
+    def forward(self, q: torch.Tensor, qdot: torch.Tensor) -> torch.Tensor:
+        return qdot @ self.w.T
+
+    def learn(self, q: torch.Tensor, qdot: torch.Tensor, u: torch.Tensor) -> dict[str, float]:
+        self.w += (u.T @ u) / q.shape[0]
+        return {"rows": float(q.shape[0])}
+
+    def coverage(self, q: torch.Tensor) -> torch.Tensor:
+        return torch.ones(q.shape[0], dtype=q.dtype)
+
+
+def test_a_network_without_mask_is_still_guarded():
+    net = _OldStyle()
+    q, qdot, u = sample(torch.Generator().manual_seed(15), 8)
+    mask = torch.tensor([True, False] * 4)
+    assert net.update(q, qdot, u, mask=mask) == {"rows": 4.0, "rejected": 0.0}  # the rows indexed out
+    before = net.w.clone()
+    assert net.update(q, qdot, torch.full_like(u, 1e308))["rejected"] == 1.0  # overflows: undone
+    assert torch.equal(net.w, before) and int(net.rejected) == 1 and int(net.updates) == 1
+
+
 def test_first_mlp_update_rejected_drops_optimizer_state():
     # the optimizer buffers appear with the first step; undoing that step must remove them again
     net = make("mlp", "affine")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import inspect
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 
@@ -65,6 +67,84 @@ def check_hyper(ok: bool, key: str, value: object, allowed: str) -> None:
         raise ValueError(f"network.{key}={value!r} is out of range; allowed: {allowed}")
 
 
+def squared_distances(x: Tensor, centres: Tensor) -> Tensor:
+    """``‖x_b − c_i‖²`` of points ``x: (B, d)`` to centres ``centres: (N, d)``: ``(B, N)``.
+
+    For d ≤ 4 the coordinates are summed one after another, the order ``(x − c).pow(2).sum(-1)``
+    uses there, so the values are bit for bit the same, at a fraction of the cost (a sum over a
+    last dimension of 2 is slow on the CPU); for larger d that expression itself.
+    """
+    d = x.shape[-1]
+    if d > 4 or d == 0:
+        return (x[:, None, :] - centres[None]).pow(2).sum(-1)
+    out = (x[:, 0, None] - centres[None, :, 0]).square_()
+    for j in range(1, d):
+        out += (x[:, j, None] - centres[None, :, j]).square_()
+    return out
+
+
+def to_floats(stats: dict[str, Tensor | float], rejected_only: bool = False) -> dict[str, float]:
+    """Statistics (0-dim tensors or numbers) as Python floats, with one host read for all the tensors;
+    with ``rejected_only`` a rejected step (``stats["rejected"] == 1``) gives ``{"rejected": 1.0}``."""
+    keys = [k for k, v in stats.items() if isinstance(v, Tensor)]
+    values = torch.stack([stats[k].detach().to(torch.float64).reshape(()) for k in keys]).tolist() if keys else []
+    out = {k: float(v) for k, v in stats.items()}
+    out.update(zip(keys, values))
+    if rejected_only and out.get("rejected", 0.0) == 1.0:
+        return {"rejected": 1.0}
+    return out
+
+
+@functools.cache
+def _takes_mask(cls: type) -> bool:
+    """Whether ``cls.learn`` takes the ``mask`` of the current contract (older subclasses: ``learn(q, qdot, u)``)."""
+    return "mask" in inspect.signature(cls.learn).parameters
+
+
+class Journal:
+    """What one guarded ``learn`` step changed, to undo it without a host read (``LearnedInverse.update``).
+
+    ``keep(tensor, rows)`` records the tensor (or only ``rows`` of dim 0) before it changes in place;
+    ``finite()`` says whether every recorded floating-point tensor is still finite there (0-dim bool);
+    ``settle(kept)`` puts the recorded values back unless ``kept`` (``torch.where``, in reverse
+    order so the oldest record wins), then runs the ``undos``. ``condition`` (0-dim bool or ``None``)
+    is an extra requirement for the changes to stand (see ``LearnedInverse.journal_keep_if``).
+    """
+
+    def __init__(self) -> None:
+        self.records: list[tuple[Tensor, Tensor | None, Tensor]] = []
+        self.undos: list[Callable[[Tensor], None]] = []
+        self.condition: Tensor | None = None
+
+    def keep(self, tensor: Tensor, rows: Tensor | None = None) -> None:
+        if rows is not None and rows.numel() >= tensor.shape[0]:
+            rows = None  # as many rows as the tensor has: keep it whole
+        saved = tensor.detach().clone() if rows is None else tensor.detach().index_select(0, rows)
+        self.records.append((tensor, rows, saved))
+
+    def finite(self) -> Tensor:
+        checks = [
+            torch.isfinite(t if rows is None else t.index_select(0, rows)).all()
+            for t, rows, _ in self.records
+            if t.is_floating_point()
+        ]
+        if not checks:
+            return torch.ones((), dtype=torch.bool)
+        device = checks[0].device
+        return torch.stack([c.to(device) for c in checks]).all()
+
+    def settle(self, kept: Tensor) -> None:
+        with torch.no_grad():
+            for t, rows, saved in reversed(self.records):
+                flag = kept.to(t.device)
+                if rows is None:
+                    t.copy_(torch.where(flag, t, saved))
+                else:
+                    t.index_copy_(0, rows, torch.where(flag, t.index_select(0, rows), saved))
+        for undo in self.undos:
+            undo(kept)
+
+
 class LearnedInverse(InverseModel):
     """An inverse-dynamics model learnt online from action–response pairs ``(q, q̇, u)`` (SPEC §2.6).
 
@@ -83,17 +163,24 @@ class LearnedInverse(InverseModel):
 
     * ``forward(q, qdot) -> (B, m)``; finite for every finite input, also far outside the region
       (clamp or extrapolate, never NaN);
-    * ``learn(q, qdot, u) -> dict[str, float]``: one online step from a batch of pairs
-      (``q, qdot: (B, n)``, ``u: (B, m)``); returns statistics such as ``{"loss": ...}``;
+    * ``learn(q, qdot, u, mask=None) -> dict``: one online step from a batch of pairs
+      (``q, qdot: (B, n)``, ``u: (B, m)``) of which only the rows where the bool ``mask: (B,)`` is
+      true count (``None``: all; the other rows are finite but must leave no trace); returns
+      statistics such as ``{"loss": ...}`` as 0-dim tensors (or Python numbers), never read back
+      to the host. Before changing a tensor in place it calls ``journal(tensor)`` (or
+      ``journal(tensor, rows)`` for the rows it changes), so that ``update`` can take the step back;
     * ``num_units() -> int``: centres / tiles / nodes / hidden units;
     * ``coverage(q) -> (B,)`` in [0, 1]: how much of the training data lies near ``q``.
 
-    ``update`` wraps ``learn``: it snapshots the state, and if the step left any tensor
-    non-finite it restores the snapshot and counts the rejection (``self.rejected``).
+    ``update_tensors`` wraps ``learn`` with a guard: rows with a non-finite entry are left out, and
+    a step that left any journaled tensor non-finite is undone (every journaled tensor back to what
+    it held) and counted in ``self.rejected``; the decision is a tensor, so nothing is read back to
+    the host (the cost is that of the rows the step touched, not of the model). ``update`` is the
+    same with the statistics as Python floats (one host read).
     All state lives in parameters and buffers (tensors only: no ``get_extra_state`` dicts, so that
-    ``update``'s snapshot and ``torch.load(weights_only=True)`` work); a model whose buffers change
-    size (growing networks) overrides ``_load_from_state_dict`` to resize them before loading. The
-    generator's current state is written with every ``state_dict``.
+    ``torch.load(weights_only=True)`` works); a model whose buffers change size (growing networks)
+    overrides ``_load_from_state_dict`` to resize them before loading. The generator's current
+    state is written with every ``state_dict``.
     """
 
     def __init__(
@@ -130,20 +217,86 @@ class LearnedInverse(InverseModel):
         self.register_buffer("updates", torch.zeros((), dtype=torch.long))
         self.generator = torch.Generator(device="cpu").manual_seed(self.seed)
         self.register_buffer("generator_state", self.generator.get_state(), persistent=True)
+        self._journal: Journal | None = None
 
     @abstractmethod
-    def learn(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
-        """One online step from pairs ``(q, qdot) -> u``; returns statistics."""
+    def learn(self, q: Tensor, qdot: Tensor, u: Tensor, mask: Tensor | None = None) -> dict[str, Tensor | float]:
+        """One online step from the pairs ``(q, qdot) -> u`` where ``mask`` is true; returns statistics."""
 
     @abstractmethod
     def coverage(self, q: Tensor) -> Tensor:
         """``(B,)`` in [0, 1]: how much training data lies near ``q``."""
 
-    def update(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
-        """``learn`` with a guard: a step that makes any tensor non-finite is undone and counted."""
+    # ----------------------------------------------------------------------------- the guard
+    def journal(self, tensor: Tensor, rows: Tensor | None = None) -> None:
+        """Inside ``update``: keep what ``tensor`` holds (only its ``rows`` along dim 0, a long index that
+        may repeat) before ``learn`` changes it in place, so the step can be undone. Outside: nothing."""
+        if self._journal is not None:
+            self._journal.keep(tensor, rows)
+
+    def journal_undo(self, undo: Callable[[Tensor], None]) -> None:
+        """Inside ``update``: call ``undo(kept)`` after the step (``kept``: 0-dim bool tensor) — for changes
+        the journal cannot take back in place (buffers replaced or resized). Outside: nothing."""
+        if self._journal is not None:
+            self._journal.undos.append(undo)
+
+    def journal_keep_if(self, condition: Tensor) -> None:
+        """Inside ``update``: the step's changes stand only where the 0-dim bool ``condition`` holds; otherwise
+        they are undone without counting a rejection (e.g. no pair inside the region: nothing to learn)."""
+        journal = self._journal
+        if journal is not None:
+            journal.condition = condition if journal.condition is None else journal.condition & condition
+
+    @property
+    def guarded(self) -> bool:
+        """Whether ``learn`` runs inside ``update`` (so it may leave host-side decisions to the guard)."""
+        return self._journal is not None
+
+    def update_tensors(
+        self, q: Tensor, qdot: Tensor, u: Tensor, mask: Tensor | None = None
+    ) -> dict[str, Tensor | float]:
+        """``learn`` on the rows of ``mask`` (all if ``None``) whose entries are all finite, with the guard.
+
+        Returns ``learn``'s statistics (0-dim tensors on the model's device, or Python numbers) and
+        ``"rejected"`` (1.0 if the step was undone: it made a tensor non-finite or no finite row was
+        left; 0.0 otherwise). A batch whose ``mask`` is empty changes nothing and counts nothing.
+        No tensor is read back to the host.
+        """
         finite = torch.isfinite(q).all(-1) & torch.isfinite(qdot).all(-1) & torch.isfinite(u).all(-1)
-        if not bool(finite.all()):
-            q, qdot, u = q[finite], qdot[finite], u[finite]
+        valid = finite if mask is None else finite & mask.to(device=finite.device, dtype=torch.bool)
+        if not _takes_mask(type(self)):
+            return self._update_whole(q, qdot, u, valid, mask is None or bool(mask.any()))
+        zero = torch.zeros((), dtype=q.dtype, device=q.device)
+        col = valid.unsqueeze(-1)
+        q, qdot = torch.where(col, q, zero), torch.where(col, qdot, zero)
+        u = torch.where(col, u, torch.zeros((), dtype=u.dtype, device=u.device))
+        journal = Journal()
+        self._journal = journal
+        try:
+            stats = self.learn(q, qdot, u, valid)
+        finally:
+            self._journal = None
+        ok = valid.any()
+        finite_state = journal.finite()
+        if journal.condition is not None:
+            finite_state = finite_state | ~journal.condition  # changes about to be dropped need not be finite
+            accepted = ok & finite_state
+            journal.settle(accepted & journal.condition)
+        else:
+            accepted = ok & finite_state
+            journal.settle(accepted)
+        counted = torch.ones_like(ok) if mask is None else mask.to(device=ok.device, dtype=torch.bool).any()
+        self.updates += accepted.to(self.updates.dtype)
+        self.rejected += (~accepted & counted).to(self.rejected.dtype)
+        return {**stats, "rejected": (~accepted & counted).to(q.dtype)}
+
+    def _update_whole(self, q: Tensor, qdot: Tensor, u: Tensor, valid: Tensor, counted: bool) -> dict:
+        """The guard for a ``learn(q, qdot, u)`` without a mask (and without ``journal`` calls): the valid
+        rows are indexed out (a host read) and the whole state is kept aside and restored on failure."""
+        if not counted:
+            return {"rejected": 0.0}
+        if not bool(valid.all()):
+            q, qdot, u = q[valid], qdot[valid], u[valid]
         if q.shape[0] == 0:
             self.rejected += 1
             return {"rejected": 1.0}
@@ -158,31 +311,40 @@ class LearnedInverse(InverseModel):
         self.updates += 1
         return {**stats, "rejected": 0.0}
 
-    def _save_to_state_dict(self, destination, prefix, keep_vars):  # noqa: ANN001
-        self.generator_state = self.generator.get_state().to(self.generator_state.device)
-        super()._save_to_state_dict(destination, prefix, keep_vars)
-
-    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003
-        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
-        key = prefix + "generator_state"
-        if key in state_dict:
-            self.generator.set_state(state_dict[key].detach().cpu().clone())
+    def update(self, q: Tensor, qdot: Tensor, u: Tensor, mask: Tensor | None = None) -> dict[str, float]:
+        """``update_tensors`` with the statistics read back as Python floats (one host read); a rejected
+        step returns ``{"rejected": 1.0}`` only."""
+        stats = self.update_tensors(q, qdot, u, mask)
+        return to_floats(stats, rejected_only=True)
 
     def learn_in_region(
-        self, x: Tensor, q: Tensor, qdot: Tensor, u: Tensor, step: Callable[[Tensor, Tensor, Tensor], dict]
-    ) -> dict[str, float]:
-        """``step(q, qdot, u)`` on the pairs whose normalised location ``x: (B, d)`` lies in [0, 1]^d.
-
-        Clamping the others would credit their actions to the boundary units. ``loss`` covers the
-        whole batch (before the step); ``outside`` is the fraction of pairs left out.
+        self,
+        x: Tensor,
+        q: Tensor,
+        qdot: Tensor,
+        u: Tensor,
+        mask: Tensor | None,
+        step: Callable[[Tensor, Tensor, Tensor, Tensor, Tensor], dict],
+    ) -> dict[str, Tensor | float]:
+        """``step(q, qdot, u, inside, valid)`` learns from the pairs of ``mask`` whose normalised location
+        ``x: (B, d)`` lies in [0, 1]^d (``inside``; clamping the others would credit their actions to the
+        boundary units) and reports statistics over all of ``valid`` (= ``mask``): ``loss`` is the mean
+        squared error of those pairs before the step. Adds ``outside``, the fraction of pairs left out.
+        With no pair inside, the step changes nothing (the guard drops it; outside ``update`` it is skipped).
         """
-        inside = ((x >= 0) & (x <= 1)).all(-1)
-        if bool(inside.all()):
-            return {**step(q, qdot, u), "outside": 0.0}
-        with torch.no_grad():
-            loss = float((self(q, qdot) - u).pow(2).mean())
-        stats = step(q[inside], qdot[inside], u[inside]) if bool(inside.any()) else {}
-        return {**stats, "loss": loss, "outside": 1.0 - float(inside.to(u.dtype).mean())}
+        valid = torch.ones(x.shape[0], dtype=torch.bool, device=x.device) if mask is None else mask
+        inside = ((x >= 0) & (x <= 1)).all(-1) & valid
+        count = valid.sum().to(u.dtype)
+        n_inside = inside.sum().to(u.dtype)
+        if self.guarded:
+            self.journal_keep_if(inside.any())
+        elif not bool(inside.any()):  # a direct call: nothing to learn
+            with torch.no_grad():
+                err = (self(q, qdot) - u).pow(2).sum(-1)
+            loss = (err * valid.to(u.dtype)).sum() / (count * u.shape[-1])
+            return {"loss": loss, "outside": 1.0 - n_inside / count.clamp(min=1.0)}
+        stats = step(q, qdot, u, inside, valid)
+        return {**stats, "outside": 1.0 - n_inside / count.clamp(min=1.0)}
 
     def normalise_q(self, q: Tensor) -> Tensor:
         """``q`` mapped to [0, 1]ⁿ over the operating region (not clamped): ``(B, n)``."""
@@ -193,3 +355,13 @@ class LearnedInverse(InverseModel):
         """The generic input ``(q, q̇)`` normalised to about [0, 1]^{2n}: ``(B, 2n)``."""
         z = qdot / (2 * self.qdot_scale.to(q.dtype)) + 0.5
         return torch.cat((self.normalise_q(q), z), dim=-1)
+
+    def _save_to_state_dict(self, destination, prefix, keep_vars):  # noqa: ANN001
+        self.generator_state = self.generator.get_state().to(self.generator_state.device)
+        super()._save_to_state_dict(destination, prefix, keep_vars)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        key = prefix + "generator_state"
+        if key in state_dict:
+            self.generator.set_state(state_dict[key].detach().cpu().clone())

@@ -108,9 +108,11 @@ class CMACInverse(LearnedInverse):
             for j in range(dims):
                 code = torch.bitwise_xor(code, self.keys[tiling, j, coords[..., j]])
             return torch.remainder(code, self.cells)
-        per_tiling = (self.resolution + 1) ** dims
-        flat = (coords[..., :dims] * self.stride[:dims]).sum(-1)
-        return flat + per_tiling * torch.arange(self.tilings, device=coords.device)[None, :]
+        side = self.resolution + 1
+        flat = torch.arange(self.tilings, device=coords.device)[None, :] * side**dims  # each tiling's block
+        for j in range(dims):  # the ravel strides side**j (the `stride` buffer), integers: exact in any order
+            flat = flat + coords[..., j] * side**j
+        return flat
 
     def _active(self, q: Tensor, qdot: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Active cells ``(B, C)``, regressors ``z: (B, C, p)`` and tile coordinates ``(B, C, dim)``."""
@@ -127,25 +129,35 @@ class CMACInverse(LearnedInverse):
         return torch.einsum("bcmp,bcp->bm", self.weight[cells], z)
 
     # ----------------------------------------------------------------------------- learning
-    def learn(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
+    def learn(self, q: Tensor, qdot: Tensor, u: Tensor, mask: Tensor | None = None) -> dict[str, Tensor]:
         """One ``_step`` from the pairs whose location lies in the region box (``learn_in_region``)."""
         x = self._location(q, qdot)
-        return self.learn_in_region(x, q, qdot, u, self._step)
+        return self.learn_in_region(x, q, qdot, u, mask, self._step)
 
-    def _step(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
+    def _step(self, q: Tensor, qdot: Tensor, u: Tensor, inside: Tensor, valid: Tensor) -> dict[str, Tensor]:
         cells, z, coords = self._active(q, qdot)
-        err = u - torch.einsum("bcmp,bcp->bm", self.weight[cells], z)
-        step = (self.beta / self.tilings) * err[:, None, :, None] * (z / z.pow(2).sum(-1, keepdim=True))[:, :, None, :]
-        used, slot = torch.unique(cells.reshape(-1), return_inverse=True)
-        total = torch.zeros(used.shape[0], self.m, self.z_dim, dtype=u.dtype, device=u.device)
-        total.index_add_(0, slot, step.reshape(-1, self.m, self.z_dim))
-        hits = torch.zeros(used.shape[0], dtype=u.dtype, device=u.device).index_add_(
-            0, slot, torch.ones_like(slot, dtype=u.dtype)
-        )
-        self.weight.index_add_(0, used, total / hits[:, None, None])
+        flat = cells.reshape(-1)
         seen = self._index(coords, self.n).reshape(-1)
-        self.visits.index_add_(0, seen, torch.ones_like(seen, dtype=self.visits.dtype))
-        return {"loss": float(err.pow(2).mean())}
+        self.journal(self.weight, flat)
+        self.journal(self.visits, seen)
+        err = u - torch.einsum("bcmp,bcp->bm", self.weight[cells], z)
+        learn_w = inside.to(u.dtype)
+        step = (self.beta / self.tilings) * err[:, None, :, None] * (z / z.pow(2).sum(-1, keepdim=True))[:, :, None, :]
+        step = step * learn_w[:, None, None, None]  # pairs not learnt from move nothing
+        hit = learn_w[:, None].expand(-1, self.tilings).reshape(-1)
+        if self.cells <= 4 * flat.numel():  # a table about the batch's size: sum per cell in place
+            total = torch.zeros_like(self.weight).index_add_(0, flat, step.reshape(-1, self.m, self.z_dim))
+            hits = torch.zeros(self.cells, dtype=u.dtype, device=u.device).index_add_(0, flat, hit)
+            self.weight.add_(total / hits.clamp(min=1.0)[:, None, None])
+        else:  # a large (hashed) table: only the cells this batch hit
+            used, slot = torch.unique(flat, return_inverse=True)
+            total = torch.zeros(used.shape[0], self.m, self.z_dim, dtype=u.dtype, device=u.device)
+            total.index_add_(0, slot, step.reshape(-1, self.m, self.z_dim))
+            hits = torch.zeros(used.shape[0], dtype=u.dtype, device=u.device).index_add_(0, slot, hit)
+            self.weight.index_add_(0, used, total / hits.clamp(min=1.0)[:, None, None])
+        self.visits.index_add_(0, seen, hit.to(self.visits.dtype))
+        sq = err.pow(2) * valid.to(u.dtype)[:, None]
+        return {"loss": sq.sum() / (valid.sum() * self.m)}
 
     def coverage(self, q: Tensor) -> Tensor:
         """Fraction of the C tiles around ``q`` (unclamped; 0 outside the tables) that hold data: ``(B,)``."""

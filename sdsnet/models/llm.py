@@ -7,7 +7,7 @@ import math
 import torch
 from torch import Tensor
 
-from sdsnet.models.base import LearnedInverse
+from sdsnet.models.base import LearnedInverse, squared_distances
 from sdsnet.models.base import check_hyper as _check
 
 TOPOLOGIES = ("lattice", "graph")
@@ -100,15 +100,29 @@ class LLMInverse(LearnedInverse):
         self.register_buffer("theta", torch.zeros(count, self.m, self.p_dim, dtype=f64))
         self.register_buffer("hits", torch.zeros(count, dtype=f64))  # samples won by each node
         self.register_buffer("steps", torch.zeros((), dtype=torch.long))  # learn calls so far (annealing)
+        # the annealed ε, ε', σ and 2σ² of every step 0 … t_max (rows, computed on the host as Python
+        # numbers, the values the rules have always used), looked up by ``steps`` on the device
+        table = [[self._rate_at(name, t) for name in ("eps", "eps_out", "sigma")] for t in range(t_max + 1)]
+        table = [row + [2.0 * row[2] ** 2] for row in table]
+        self.register_buffer("_schedule", torch.tensor(table, dtype=f64), persistent=False)
+        if topology == "lattice":  # squared lattice distances between nodes, for the neighbourhood
+            self.register_buffer("_lattice_d2", squared_distances(lattice, lattice), persistent=False)
 
     def num_units(self) -> int:
         return int(self.prototypes.shape[0])
 
     def rate(self, name: str) -> float:
         """The annealed value of ``"eps"``, ``"eps_out"`` or ``"sigma"`` at the current step."""
+        return self._rate_at(name, int(self.steps))
+
+    def _rate_at(self, name: str, steps: int) -> float:
         start, end = self.schedule[name]
-        frac = min(int(self.steps), self.t_max) / self.t_max
+        frac = min(steps, self.t_max) / self.t_max
         return start * (end / start) ** frac
+
+    def _rates(self) -> Tensor:
+        """``(4,)``: ε, ε', σ and 2σ² at the current step, looked up without a host read."""
+        return self._schedule.index_select(0, self.steps.clamp(max=self.t_max).reshape(1)).squeeze(0)
 
     # ----------------------------------------------------------------------------- lookup
     def _location(self, q: Tensor, qdot: Tensor) -> Tensor:
@@ -127,7 +141,7 @@ class LLMInverse(LearnedInverse):
         return torch.cat(parts, dim=-1)
 
     def _distances(self, x: Tensor) -> Tensor:
-        return (x[:, None, :] - self.prototypes[None]).pow(2).sum(-1)  # (B, N)
+        return squared_distances(x, self.prototypes)  # (B, N)
 
     def forward(self, q: Tensor, qdot: Tensor) -> Tensor:
         x = self._location(q, qdot)
@@ -136,34 +150,46 @@ class LLMInverse(LearnedInverse):
         return torch.einsum("bmp,bp->bm", self.theta[winner], z)
 
     # ----------------------------------------------------------------------------- learning
-    def _neighbourhood(self, dist: Tensor, winner: Tensor, sigma: float) -> Tensor:
-        """``h: (B, N)``: lattice Gaussian around the winner, or neural-gas rank decay."""
+    def _neighbourhood(self, dist: Tensor, winner: Tensor, sigma: Tensor, two_sigma2: Tensor) -> Tensor:
+        """``h: (B, N)``: lattice Gaussian around the winner, or neural-gas rank decay (``sigma``, ``two_sigma2``
+        = 2σ²: 0-dim)."""
         if self.topology == "lattice":
-            g2 = (self.lattice[winner][:, None, :] - self.lattice[None]).pow(2).sum(-1)
-            return torch.exp(-g2 / (2.0 * sigma**2))
+            return torch.exp(-self._lattice_d2 / two_sigma2)[winner]
         rank = dist.argsort(-1).argsort(-1).to(dist.dtype)
         return torch.exp(-rank / sigma)
 
-    def learn(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
+    def learn(self, q: Tensor, qdot: Tensor, u: Tensor, mask: Tensor | None = None) -> dict[str, Tensor]:
         """One ``_step`` from the pairs whose location lies in the region box (``learn_in_region``)."""
         x = self.normalise_q(q) if self.input == "affine" else self.features_input(q, qdot)
-        return self.learn_in_region(x, q, qdot, u, self._step)
+        return self.learn_in_region(x, q, qdot, u, mask, self._step)
 
-    def _step(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
-        eps, eps_out, sigma = self.rate("eps"), self.rate("eps_out"), self.rate("sigma")
-        x = self._location(q, qdot)
+    def _step(self, q: Tensor, qdot: Tensor, u: Tensor, inside: Tensor, valid: Tensor) -> dict[str, Tensor]:
+        """The batch step of the class docstring, on the pairs of ``inside``.
+
+        Those rows are indexed out (one host read): the sums over the batch then add up exactly the
+        terms, in the order, of a batch holding only them. (Zero-weighted rows would change how
+        the matrix products group their sums, by an ulp, and the closed loop carries such
+        differences far: the README's LLM numbers are those of this order.)"""
+        for t in (self.theta, self.prototypes, self.hits, self.steps):
+            self.journal(t)
+        rates = self._rates()
+        eps, eps_out, sigma, two_sigma2 = rates[0], rates[1], rates[2], rates[3]
+        x_all = self._location(q, qdot)
+        rows = inside.nonzero().squeeze(-1)
+        everything = rows.numel() == q.shape[0]
+        x, qd, u_in = (x_all, qdot, u) if everything else (x_all[rows], qdot[rows], u[rows])
         count = self.num_units()
         weight = torch.zeros(count, dtype=u.dtype, device=u.device)  # Σ_b h_rb
         pull = torch.zeros_like(self.prototypes)  # Σ_b h_rb (x_b − w_r)
         correction = torch.zeros_like(self.theta)  # Σ_b h_rb e_rb z_rbᵀ/‖z_rb‖²
         sq_err = torch.zeros((), dtype=u.dtype, device=u.device)
-        rows = max(1, CHUNK_ELEMENTS // count)
-        for start in range(0, x.shape[0], rows):
-            sl = slice(start, start + rows)
-            xb, qdb, ub = x[sl], qdot[sl], u[sl]
+        chunk = max(1, CHUNK_ELEMENTS // count)
+        for start in range(0, x.shape[0], chunk):
+            sl = slice(start, start + chunk)
+            xb, qdb, ub = x[sl], qd[sl], u_in[sl]
             dist = self._distances(xb)
             winner = dist.argmin(-1)
-            h = self._neighbourhood(dist, winner, sigma)
+            h = self._neighbourhood(dist, winner, sigma, two_sigma2)
             z = self._regressor(xb, qdb)  # (b, N, p)
             err = ub[:, None, :] - torch.einsum("nmp,bnp->bnm", self.theta, z)  # every node's local error
             sq_err = sq_err + err.gather(1, winner[:, None, None].expand(-1, 1, self.m)).pow(2).sum()
@@ -172,18 +198,25 @@ class LLMInverse(LearnedInverse):
             scaled = (h[..., None] * err) / z.pow(2).sum(-1, keepdim=True)  # (b, N, m)
             correction += torch.einsum("bnm,bnp->nmp", scaled, z)
             self.hits.index_add_(0, winner, torch.ones_like(winner, dtype=self.hits.dtype))
-        norm = weight.clamp(min=1.0)
-        self.theta.add_(correction * (eps_out / norm)[:, None, None])
-        move = pull * (eps / norm)[:, None]
+        if everything:  # the error of every pair given, before the step
+            loss = sq_err / u.numel()
+        else:
+            with torch.no_grad():
+                sq = (self(q, qdot) - u).pow(2).sum(-1)
+            loss = (sq * valid.to(u.dtype)).sum() / (valid.sum() * self.m)
+        # ε' / norm as torch evaluates a Python number over a tensor (reciprocal, then product)
+        inv_norm = weight.clamp(min=1.0).reciprocal()
+        self.theta.add_(correction * (inv_norm * eps_out)[:, None, None])
+        move = pull * (inv_norm * eps)[:, None]
         # keep the local map continuous where the prototype moved: y_r += A_r Δw_r
         self.theta[:, :, 0] += torch.einsum("nmd,nd->nm", self.theta[:, :, 1 : 1 + self.dim], move / self.rho)
         self.prototypes.add_(move)
         self.steps += 1
-        return {"loss": float(sq_err) / u.numel(), "eps": eps, "eps_out": eps_out, "sigma": sigma}
+        return {"loss": loss, "eps": eps, "eps_out": eps_out, "sigma": sigma}
 
     def coverage(self, q: Tensor) -> Tensor:
         """``max_r v_r exp(−‖q̂ − w_r‖²/2ρ²)`` over the q-part of the prototypes (q̂ unclamped),
         ``v_r = 1 − exp(−hits_r)``: ``(B,)`` in [0, 1]."""
         qn = self.normalise_q(q)
-        d2 = (qn[:, None, :] - self.prototypes[None, :, : self.n]).pow(2).sum(-1)
+        d2 = squared_distances(qn, self.prototypes[:, : self.n])
         return (torch.exp(-d2 / (2.0 * self.rho**2)) * (1.0 - torch.exp(-self.hits))).amax(-1)

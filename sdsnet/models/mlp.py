@@ -119,26 +119,50 @@ class MLPInverse(LearnedInverse):
                 else:
                     self.register_buffer(name, tensor)
 
-    def learn(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
+    def learn(self, q: Tensor, qdot: Tensor, u: Tensor, mask: Tensor | None = None) -> dict[str, Tensor]:
         """One ``_step`` from the pairs whose location lies in the region box (``learn_in_region``)."""
         x = self.normalise_q(q) if self.input == "affine" else self.features_input(q, qdot)
-        return self.learn_in_region(x, q, qdot, u, self._step)
+        return self.learn_in_region(x, q, qdot, u, mask, self._step)
 
-    def _step(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
+    def _step(self, q: Tensor, qdot: Tensor, u: Tensor, inside: Tensor, valid: Tensor) -> dict[str, Tensor]:
         self._bind_optimizer_state()
-        first = None
+        for param in self._params:
+            self.journal(param)
+        fresh = not any(name.startswith(OPTIM_PREFIX) for name in self._buffers)
+        if fresh:  # the optimizer's state appears with this step: a rejected one takes it away (one host read)
+            self.journal_undo(self._undo_first_step)
+        else:
+            for name, buf in self._buffers.items():
+                if name.startswith(OPTIM_PREFIX):
+                    self.journal(buf)
+        bins = self._bin(self.normalise_q(q))
+        self.journal(self.visits, bins)
+        learn_w = inside.to(u.dtype).unsqueeze(-1)
+        n_learn = inside.sum() * self.m
+        loss_stat = None
         with torch.enable_grad():
             for _ in range(self.steps_per_update):
                 self.optimizer.zero_grad(set_to_none=True)
-                loss = (self._predict(q, qdot) - u).pow(2).mean()
+                sq = (self._predict(q, qdot) - u).pow(2)
+                loss = (sq * learn_w).sum() / n_learn
                 loss.backward()
                 self.optimizer.step()
-                if first is None:
-                    first = float(loss.detach())
+                if loss_stat is None:  # the error of every pair given, before the step
+                    loss_stat = (sq.detach() * valid.to(u.dtype).unsqueeze(-1)).sum() / (valid.sum() * self.m)
         self.optimizer.zero_grad(set_to_none=True)
         self._store_optimizer_state()
-        self.visits.index_add_(0, self._bin(self.normalise_q(q)), torch.ones_like(q[:, 0]))
-        return {"loss": first}
+        if fresh:  # checked for finiteness with the rest (a rejected step drops them)
+            for name, buf in self._buffers.items():
+                if name.startswith(OPTIM_PREFIX):
+                    self.journal(buf)
+        self.visits.index_add_(0, bins, inside.to(self.visits.dtype))
+        return {"loss": loss_stat}
+
+    def _undo_first_step(self, kept: Tensor) -> None:
+        if not bool(kept):
+            for name in [b for b in self._buffers if b.startswith(OPTIM_PREFIX)]:
+                del self._buffers[name]
+            self.optimizer.state.clear()
 
     def _bin(self, qn: Tensor) -> Tensor:
         cell = (qn * self.bins).floor().clamp(0, self.bins - 1).long()

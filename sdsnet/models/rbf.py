@@ -7,7 +7,7 @@ import math
 import torch
 from torch import Tensor
 
-from sdsnet.models.base import LearnedInverse
+from sdsnet.models.base import LearnedInverse, squared_distances
 from sdsnet.models.base import check_hyper as _check
 
 CENTRE_KINDS = ("grid", "data")
@@ -98,6 +98,7 @@ class RBFInverse(LearnedInverse):
         self.register_buffer("sigma", sigma)  # (N,)
         self.register_buffer("mass", torch.zeros(n_units, dtype=f64))  # activation mass of the data seen
         self.register_buffer("initialised", torch.tensor(centres == "grid"))
+        self._initialised = centres == "grid"  # the buffer's value, kept on the host (read only at a load)
         self.register_buffer("weight", torch.zeros(self.m, self.features, dtype=f64))  # W: (m, F)
         if update == "rls":
             self.register_buffer("gram", torch.zeros(self.features, self.features, dtype=f64))  # Σ λ ΦᵀΦ
@@ -123,7 +124,7 @@ class RBFInverse(LearnedInverse):
 
     def _activation(self, x: Tensor) -> Tensor:
         """Normalised activations ``φ̄: (B, N)``."""
-        d2 = (x[:, None, :] - self.centres[None]).pow(2).sum(-1)
+        d2 = squared_distances(x, self.centres)
         return torch.softmax(-d2 / (2.0 * self.sigma.pow(2)), dim=-1)
 
     def _features(self, q: Tensor, qdot: Tensor) -> tuple[Tensor, Tensor]:
@@ -154,36 +155,47 @@ class RBFInverse(LearnedInverse):
             extra = torch.rand(count - centres.shape[0], self.dim, generator=self.generator, dtype=torch.float64)
             centres = torch.cat((centres, extra.to(device=x.device, dtype=x.dtype)))
         for _ in range(self.kmeans_iters):
-            nearest = (x[:, None, :] - centres[None]).pow(2).sum(-1).argmin(1)
+            nearest = squared_distances(x, centres).argmin(1)
             total = torch.zeros_like(centres).index_add_(0, nearest, x)
             hits = torch.zeros(count, dtype=x.dtype, device=x.device).index_add_(0, nearest, torch.ones_like(x[:, 0]))
             centres = torch.where(hits[:, None] > 0, total / hits.clamp(min=1)[:, None], centres)
         self.centres.copy_(centres)
         self.sigma.copy_(self._data_sigma(centres))
         self.initialised.fill_(True)
+        self._initialised = True
 
     def _solve(self) -> None:
-        """``W = (gram + ridge I)⁻¹ moment``; raises the ridge tenfold (up to 8 times) if Cholesky fails."""
+        """``W = (gram + ridge I)⁻¹ moment``; raises the ridge tenfold (up to 8 times) if Cholesky fails.
+
+        One host read (whether the factorisation succeeded) per attempt."""
         eye = torch.eye(self.features, dtype=self.gram.dtype, device=self.gram.device)
-        jitter = self.ridge
-        floor = torch.finfo(self.gram.dtype).eps * float(self.gram.diagonal().abs().max())
+        jitter = torch.full((), self.ridge, dtype=self.gram.dtype, device=self.gram.device)
+        floor = torch.finfo(self.gram.dtype).eps * self.gram.diagonal().abs().max()
         for _ in range(8):
-            chol, info = torch.linalg.cholesky_ex(self.gram + max(jitter, floor) * eye)
+            chol, info = torch.linalg.cholesky_ex(self.gram + torch.maximum(jitter, floor) * eye)
             if int(info) == 0:
                 self.weight.copy_(torch.cholesky_solve(self.moment, chol).T)
                 return
-            jitter *= 10.0
-            floor *= 10.0
+            jitter = jitter * 10.0
+            floor = floor * 10.0
         # every factorisation failed (e.g. non-finite statistics): keep the previous weights
 
-    def learn(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
+    def learn(self, q: Tensor, qdot: Tensor, u: Tensor, mask: Tensor | None = None) -> dict[str, Tensor]:
         """One ``_step`` from the pairs whose location lies in the region box (``learn_in_region``)."""
         x = self.normalise_q(q) if self.input == "affine" else self.features_input(q, qdot)
-        return self.learn_in_region(x, q, qdot, u, self._step)
+        return self.learn_in_region(x, q, qdot, u, mask, self._step)
 
-    def _step(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
-        if not bool(self.initialised):
-            self._init_centres(self._location(q, qdot))
+    def _step(self, q: Tensor, qdot: Tensor, u: Tensor, inside: Tensor, valid: Tensor) -> dict[str, Tensor]:
+        if not self._initialised:  # centres="data": k-means of the first batch's pairs (one host read, once)
+            for t in (self.centres, self.sigma, self.initialised):
+                self.journal(t)
+            state = self.generator.get_state()
+            self.journal_undo(lambda kept: self._undo_init(kept, state))
+            self._init_centres(self._location(q, qdot)[inside])
+        for t in (self.weight, self.mass) + ((self.gram, self.moment) if self.update_kind == "rls" else ()):
+            self.journal(t)
+        learn_w = inside.to(u.dtype).unsqueeze(-1)  # 1 for the pairs learnt from, 0 for the others
+        stat_w = valid.to(u.dtype).unsqueeze(-1)
         sq_err = torch.zeros((), dtype=u.dtype, device=u.device)
         step = torch.zeros_like(self.weight)
         if self.update_kind == "rls":
@@ -194,24 +206,35 @@ class RBFInverse(LearnedInverse):
             rows = slice(start, start + CHUNK_ROWS)
             phi, act = self._features(q[rows], qdot[rows])
             err = u[rows] - phi @ self.weight.T
-            sq_err = sq_err + err.pow(2).sum()
-            self.mass.add_(act.sum(0))
+            sq_err = sq_err + (err.pow(2) * stat_w[rows]).sum()
+            self.mass.add_((act * learn_w[rows]).sum(0))
             if self.update_kind == "rls":
+                phi = phi * learn_w[rows]
                 self.gram.addmm_(phi.T, phi)
-                self.moment.addmm_(phi.T, u[rows])
+                self.moment.addmm_(phi.T, u[rows] * learn_w[rows])
             else:
                 norm = phi.pow(2).sum(-1, keepdim=True)  # ≥ 1/N (the z's constant 1)
-                step.addmm_((err / norm).T, phi, alpha=self.lr / q.shape[0])
+                step.addmm_((err / norm * learn_w[rows]).T, phi)
         if self.update_kind == "rls":
             self._solve()
         else:
-            self.weight.add_(step)
-        return {"loss": float(sq_err) / u.numel()}
+            self.weight.add_(step * (self.lr / inside.sum().clamp(min=1)))
+        return {"loss": sq_err / (valid.sum() * u.shape[-1])}
+
+    def _undo_init(self, kept: Tensor, state: Tensor) -> None:
+        """A rejected first step: the generator and the host copy of ``initialised`` go back too."""
+        if not bool(kept):
+            self.generator.set_state(state)
+            self._initialised = False
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        self._initialised = bool(self.initialised)
 
     def coverage(self, q: Tensor) -> Tensor:
         """``max_i v_i exp(−‖q̂ − c_i‖²/2σ_i²)`` over the q-part of the centres, q̂ unclamped,
         ``v_i = 1 − exp(−mass_i)`` the share of data unit i has seen: ``(B,)`` in [0, 1]."""
         qn = self.normalise_q(q)
-        d2 = (qn[:, None, :] - self.centres[None, :, : self.n]).pow(2).sum(-1)
+        d2 = squared_distances(qn, self.centres[:, : self.n])
         near = torch.exp(-d2 / (2.0 * self.sigma.pow(2)))
         return (near * (1.0 - torch.exp(-self.mass))).amax(-1)
