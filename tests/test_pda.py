@@ -11,8 +11,9 @@ from pathlib import Path
 import pytest
 import torch
 
+from sdsnet.models import base
 from sdsnet.models.base import LearnedInverse
-from sdsnet.models.pda import PDAMap
+from sdsnet.models.pda import PDAMap, gdl, graph
 from sdsnet.plants.rotation2d import Rotation2D
 from sdsnet.run import evaluate, prepare, train
 from sdsnet.run.checkpoint import read_checkpoint
@@ -277,6 +278,134 @@ def test_gng_grows_to_units():
     assert net.num_units() == 20
     assert net.adjacency.shape == (20, 20) and net.cc_action.shape == (20, 20, 2)
     assert float(net._sqdist(x).min(-1).values.mean()) < 2.0 * 2 * 0.0802 / 20
+
+
+def _reference_edges(adj, age, winner, runner_up, max_age):
+    """Competitive Hebbian learning one sample at a time, on Python lists (independent of ``graph``)."""
+    adj, age = adj.tolist(), age.tolist()
+    for a, b, t in zip(winner, runner_up, max_age):
+        n = len(adj)
+        for j in range(n):
+            if adj[a][j]:
+                age[a][j] += 1
+        adj[a][b] = adj[b][a] = True
+        age[a][b] = 0
+        for j in range(n):
+            if adj[a][j] and age[a][j] > t:
+                adj[a][j] = adj[j][a] = False
+            age[j][a] = age[a][j]
+    return torch.tensor(adj), torch.tensor(age)
+
+
+def test_batched_edges_are_the_sample_by_sample_result():
+    gen = torch.Generator().manual_seed(4)
+    deaths = 0
+    for _ in range(150):
+        n = int(torch.randint(3, 10, (1,), generator=gen))
+        k = int(torch.randint(1, 50, (1,), generator=gen))
+        adj = torch.rand(n, n, generator=gen) < 0.4
+        adj = (adj | adj.T) & ~torch.eye(n, dtype=torch.bool)
+        age = torch.triu(torch.randint(0, 5, (n, n), generator=gen), 1)
+        age = (age + age.T) * adj
+        winner = torch.randint(0, n, (k,), generator=gen)
+        runner_up = (winner + torch.randint(1, n, (k,), generator=gen)) % n
+        max_age = 0.5 + 5.0 * torch.rand(k, generator=gen, dtype=F64)  # short lives: edges die and come back
+        valid = torch.rand(k, generator=gen) < 0.8
+        ks = valid.nonzero().squeeze(-1)
+        want_adj, want_age = _reference_edges(
+            adj, age, winner[ks].tolist(), runner_up[ks].tolist(), max_age[ks].tolist()
+        )
+        got_adj, got_age = adj.clone(), age.clone()
+        touched, alive = graph.connect_winners_batch(got_adj, got_age, winner, runner_up, max_age, valid)
+        assert torch.equal(got_adj, want_adj) and torch.equal(got_age, want_age)
+        assert torch.equal(got_adj.view(-1)[touched], alive)  # the edges it reports, in their new state
+        assert bool((got_adj == adj).view(-1).index_fill(0, touched, True).all())  # and only those changed
+        deaths += int((adj & ~got_adj).sum())
+    assert deaths > 0
+
+
+def _reference_neural_gas(w, x, eps, lam):
+    """Neural gas one sample at a time (every node moves by ε exp(−rank/λ); ties ranked by index)."""
+    w = w.clone()
+    ranks = torch.arange(w.shape[0], dtype=F64)
+    winners, best = [], []
+    for xk, e, l in zip(x, eps.tolist(), lam.tolist()):
+        diff = xk - w
+        d, order = torch.sort((diff * diff).sum(-1), stable=True)
+        h = torch.empty_like(ranks)
+        h[order] = e * torch.exp(torch.clamp(ranks * (-1.0 / l), min=-700.0))
+        w += h[:, None] * diff
+        winners.append(order[:2])
+        best.append(d[0])
+    return w, torch.stack(winners), torch.stack(best)
+
+
+@pytest.mark.parametrize("done", [0, 900, 1900, 5000])  # wide neighbourhood ... annealed to the winner alone
+def test_neural_gas_is_the_sample_by_sample_result(done):
+    schedule = gdl.NeuralGasSchedule.checked((0.5, 0.005), (10.0, 0.01), (20.0, 200.0), 2000)
+    gen = torch.Generator().manual_seed(done)
+    w0 = 0.1 + 0.8 * torch.rand(30, 2, generator=gen, dtype=F64)
+    x = torch.rand(300, 2, generator=gen, dtype=F64)
+    valid = torch.rand(300, generator=gen) < 0.9
+    eps, lam, _ = schedule.at(done, valid)
+    ks = valid.nonzero().squeeze(-1)
+    want, pairs, want_best = _reference_neural_gas(w0, x[ks], eps[ks], lam[ks])
+    w = w0.clone()
+    best, winner, runner_up = gdl.neural_gas(w, x, valid, eps, lam)
+    assert gdl.winner_only(w0, x, valid, eps, lam) == (done >= 1900)
+    assert torch.equal(w, want)
+    assert torch.equal(winner[ks], pairs[:, 0]) and torch.equal(runner_up[ks], pairs[:, 1])
+    assert torch.equal(best[ks], want_best)
+    if done >= 1900:  # the batched rounds and the loop give the same numbers
+        looped = w0.clone()
+        weights = gdl.rank_weights(eps, lam, 30) * valid[:, None].to(F64)
+        for xk, gk in zip(x, weights):
+            diff = xk - looped
+            order = torch.sort((diff * diff).sum(-1), stable=True).indices
+            looped += gk[torch.argsort(order)][:, None] * diff
+        assert torch.equal(looped, w)
+
+
+def test_an_update_keeps_only_what_it_changes(monkeypatch):
+    """The guard keeps aside the rows a step touches, not the map: a batch of 16 on a 150-node map keeps
+    well under a tenth of the state (the control connections alone are N² rows)."""
+    net = PDAMap(2, 2, [0.0, 0.0], [1.0, 1.0], units=150, anneal_steps=500, seed=0)
+    gen = torch.Generator().manual_seed(1)
+    q = torch.rand(600, 2, generator=gen, dtype=F64)
+    u = 2 * torch.rand(600, 2, generator=gen, dtype=F64) - 1
+    plant = Rotation2D()
+    for k in range(0, 600, 200):
+        net.update(q[k : k + 200], plant.f(q[k : k + 200], u[k : k + 200]), u[k : k + 200])
+    kept = []
+    keep = base.Journal.keep
+
+    def counting(self, t, rows=None):  # noqa: ANN001
+        keep(self, t, rows)
+        kept.append(self.records[-1][2].numel())
+
+    monkeypatch.setattr(base.Journal, "keep", counting)
+    stats = net.update(q[:16], plant.f(q[:16], u[:16]), u[:16])
+    assert stats["rejected"] == 0.0
+    total = sum(t.numel() for t in net.state_dict().values())
+    assert 0 < sum(kept) < 0.1 * total
+
+
+def test_masked_pairs_are_left_out():
+    net, kw = _trained("neural_gas")
+    twin = PDAMap(2, 2, [0.0, 0.0], [1.0, 1.0], **kw)
+    twin.load_state_dict(net.state_dict())
+    gen = torch.Generator().manual_seed(8)
+    q = torch.rand(40, 2, generator=gen, dtype=F64)
+    qdot = torch.randn(40, 2, generator=gen, dtype=F64)
+    u = torch.randn(40, 2, generator=gen, dtype=F64)
+    mask = torch.rand(40, generator=gen) < 0.5
+    stats = net.update_tensors(q, qdot, u, mask=mask)
+    assert all(isinstance(v, torch.Tensor) for k, v in stats.items() if k != "units")  # nothing read back
+    twin.update(q[mask], qdot[mask], u[mask])
+    for key, value in twin.state_dict().items():
+        assert torch.equal(net.state_dict()[key], value), key
+    assert net.update_tensors(q, qdot, u, mask=torch.zeros(40, dtype=torch.bool))["rejected"] == 0.0
+    assert int(net.rejected) == 0 and int(net.updates) == int(twin.updates)  # an empty mask counts nothing
 
 
 # ------------------------------------------------------------------------------------ contract

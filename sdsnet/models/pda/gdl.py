@@ -2,11 +2,14 @@
 
 Neural gas (Martinetz et al.; step size and neighbourhood range annealed) or growing neural gas
 (Fritzke 1995; nodes inserted where the accumulated error is largest, removed when isolated). Both
-run sample after sample and connect winner and runner-up by competitive Hebbian learning
-(``graph.connect_winners``). Prototypes are in region-normalised coordinates ``[0, 1]ⁿ``.
+run sample after sample; winner and runner-up of each sample are connected by competitive Hebbian
+learning (``graph``). Prototypes are in region-normalised coordinates. All of it is torch, on the
+prototypes' device.
 
-The per-sample loops run in NumPy on the CPU: they are dispatch-bound (about 15 tiny operations
-per sample on ``N`` rows), and NumPy's per-operation cost is several times below torch's.
+Neural gas moves every node by ``ε exp(−rank/λ)`` towards each sample. Once λ is annealed so far that
+``ε e^{−1/λ}`` cannot change any prototype at double precision (``winner_only``), only the winner
+moves, and a batch runs as online k-means in a few vectorised rounds instead of one sample at a time
+(``winner_take_all``: the numbers of the sample-by-sample loop, bit for bit).
 """
 
 from __future__ import annotations
@@ -15,13 +18,14 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 from torch import Tensor
 
+from sdsnet.models.base import squared_distances as _squared_distances
 from sdsnet.models.pda.graph import connect_winners
 
 GDL_KINDS = ("neural_gas", "gng")
+COORD_BOUND = 21.0  # |x − w| per coordinate: states are clamped to [−10, 11] normalised units, so are prototypes
 
 
 def annealing_pair(value: float | Sequence[float], key: str, low: float, high: float, low_open: bool = True) -> tuple:
@@ -73,11 +77,13 @@ class NeuralGasSchedule:
             _check_int("anneal_steps", anneal_steps),
         )
 
-    def at(self, done: int, count: int) -> tuple[list[float], list[float], list[float]]:
-        """``ε``, ``λ`` and ``T`` of the next ``count`` samples after ``done`` (the final values after ``steps``)."""
-        t = done + torch.arange(count, dtype=torch.float64)
-        frac = (t / self.steps).clamp(max=1.0)
-        return anneal(self.eps, frac).tolist(), anneal(self.lam, frac).tolist(), anneal(self.age, frac).tolist()
+    def at(self, done: Tensor | int, valid: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """``ε``, ``λ`` and ``T`` ``(K,)`` of a batch after ``done`` samples (a long tensor or an int): the
+        k-th sample where ``valid: (K,)`` holds is sample ``done + k`` of the schedule (the final values
+        after ``steps``); the other samples get their neighbours' values and must be ignored."""
+        t = (valid.long().cumsum(0) - 1).clamp(min=0) + done
+        frac = (t.to(torch.float64) / self.steps).clamp(max=1.0)
+        return anneal(self.eps, frac), anneal(self.lam, frac), anneal(self.age, frac)
 
 
 @dataclass(frozen=True)
@@ -116,60 +122,159 @@ def squared_distances(x: Tensor, prototypes: Tensor) -> Tensor:
     """Squared distances of normalised ``x: (B, n)`` to every prototype ``(N, n)``: ``(B, N)`` (chunked)."""
     big_n, n = prototypes.shape
     chunk = max(1, 2_000_000 // max(1, big_n * n))
-    parts = [((x[k : k + chunk, None, :] - prototypes) ** 2).sum(-1) for k in range(0, x.shape[0], chunk)]
-    return torch.cat(parts) if parts else x.new_zeros(0, big_n)
+    if x.shape[0] <= chunk:
+        return _squared_distances(x, prototypes)
+    return torch.cat([_squared_distances(x[k : k + chunk], prototypes) for k in range(0, x.shape[0], chunk)])
 
 
-def neural_gas(
-    w: np.ndarray,
-    adj: np.ndarray,
-    age: np.ndarray,
-    xs: np.ndarray,
-    eps: Sequence[float],
-    lam: Sequence[float],
-    t_max: Sequence[float],
-) -> float:
-    """Neural gas with competitive Hebbian edges (TRN), in place, one sample of ``xs: (K, n)`` after another.
+def rank_weights(eps: Tensor, lam: Tensor, count: int) -> Tensor:
+    """``ε_k exp(−r/λ_k)`` (the exponent floored at −700) for the ranks ``r = 0 … count−1``: ``(K, count)``."""
+    ranks = torch.arange(count, dtype=eps.dtype, device=eps.device)
+    return eps[:, None] * torch.exp(torch.clamp(ranks[None, :] * (-1.0 / lam[:, None]), min=-700.0))
 
-    ``w: (N, n)`` prototypes, ``adj: (N, N)`` bool, ``age: (N, N)`` int; sample k moves every node by
-    ``ε_k exp(−rank/λ_k)`` towards it and connects winner and runner-up (edges older than ``T_k`` die).
-    Returns the mean squared distance of each sample to its winner just before its update.
+
+def winner_only(prototypes: Tensor, x: Tensor, valid: Tensor, eps: Tensor, lam: Tensor) -> bool:
+    """Whether no node but the winner can move in this batch (one host read).
+
+    A node of rank ≥ 1 moves by at most ``g₁ = max_k ε_k e^{−1/λ_k}`` × ``COORD_BOUND`` per coordinate,
+    which rounds away (``w + δ == w``) while ``|δ| < 2⁻⁵⁴ |w|``. With every coordinate of the prototypes
+    and of the batch's samples positive and at least ``low``, every prototype stays at least ``low``
+    during the batch (it moves to convex combinations), so ``g₁ · COORD_BOUND · 2⁵⁶ < low`` (a factor 4
+    of margin) makes the other nodes' updates exact no-ops.
     """
-    ranks = np.arange(w.shape[0], dtype=w.dtype)
-    qerr = 0.0
-    with np.errstate(under="ignore"):
-        for k in range(xs.shape[0]):
-            diff = xs[k] - w
-            d = np.einsum("ij,ij->i", diff, diff)
-            order = np.argsort(d, kind="stable")
-            qerr += float(d[order[0]])
-            h = np.empty_like(ranks)
-            h[order] = eps[k] * np.exp(np.maximum(ranks * (-1.0 / lam[k]), -700.0))
-            w += h[:, None] * diff
-            connect_winners(adj, age, int(order[0]), int(order[1]), t_max[k])
-    return qerr / xs.shape[0]
+    if prototypes.shape[0] < 2 or x.shape[0] == 0:
+        return False
+    g1 = torch.where(valid, eps * torch.exp(torch.clamp(-1.0 / lam, min=-700.0)), 0.0).max()
+    low = torch.minimum(prototypes.min(), torch.where(valid[:, None], x, math.inf).min())
+    return bool(g1 * (COORD_BOUND * 2.0**56) < low)
+
+
+def neural_gas(w: Tensor, x: Tensor, valid: Tensor, eps: Tensor, lam: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Neural gas, in place on the prototypes ``w: (N, n)``, one sample of ``x: (K, n)`` after another.
+
+    Sample k moves every node by ``ε_k exp(−rank/λ_k)`` towards it (``eps``, ``lam``: ``(K,)``; ranks
+    by distance, ties by index); samples where ``valid`` is false move nothing. Returns, per sample,
+    the squared distance to its winner just before its update, the winner and the runner-up
+    (``(K,)`` each; for the edges, ``graph.connect_winners_batch``). Runs as ``winner_take_all`` when
+    ``winner_only`` holds, else as a loop over the samples.
+    """
+    if winner_only(w, x, valid, eps, lam):
+        return winner_take_all(w, x, valid, eps)
+    big_n = w.shape[0]
+    weights = (rank_weights(eps, lam, big_n) * valid[:, None].to(w.dtype)).unsqueeze(-1).unbind(0)
+    h = torch.empty(big_n, 1, dtype=w.dtype, device=w.device)
+    best, pairs = [], []
+    for xk, gk in zip(x.unbind(0), weights):
+        diff = xk - w
+        d, order = torch.sort((diff * diff).sum(-1), stable=True)
+        h.index_copy_(0, order, gk)  # node order[r] has rank r
+        w.add_(h * diff)
+        best.append(d[:1])
+        pairs.append(order[:2])
+    if not pairs:
+        empty = torch.zeros(0, dtype=torch.long, device=w.device)
+        return x.new_zeros(0), empty, empty
+    s12 = torch.stack(pairs)
+    return torch.cat(best), s12[:, 0], s12[:, 1]
+
+
+def winner_take_all(w: Tensor, x: Tensor, valid: Tensor, eps: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Online k-means, in place on ``w: (N, n)``: sample k in turn moves its winner by ``ε_k`` towards it.
+
+    The result of the sample-by-sample loop, in vectorised rounds: guess every sample's winner from
+    the prototypes at the start of the batch; replay each node's own updates in order (``_replay``:
+    as many rounds as the busiest node has samples); recompute every sample's distances to the
+    prototypes as they were just before it (``_distances_in_time``); repeat with the new winners
+    until they stop changing. After a pass, the first sample whose winner was wrong is right (all
+    before it are), so this ends, at the sequential result: each sample then sees exactly the
+    prototypes the loop gives it. Returns what ``neural_gas`` does.
+    """
+    start = w.clone()
+    step = torch.where(valid, eps, torch.zeros_like(eps))  # ignored samples move nothing (w + 0 = w)
+    d = squared_distances(x, start)
+    winner = d.argmin(-1)
+    final = start
+    for _ in range(x.shape[0] + 1):
+        after, final = _replay(start, x, step, winner)
+        d = _distances_in_time(x, start, after, winner)
+        new = d.argmin(-1)
+        if torch.equal(torch.where(valid, new, 0), torch.where(valid, winner, 0)):  # one host read a pass
+            break
+        winner = new
+    w.copy_(final)
+    best = d.gather(1, winner[:, None]).squeeze(1)
+    runner_up = d.scatter(1, winner[:, None], math.inf).argmin(-1)
+    return best, winner, runner_up
+
+
+def _replay(start: Tensor, x: Tensor, step: Tensor, winner: Tensor) -> tuple[Tensor, Tensor]:
+    """Each sample's winner just after that sample's update ``(K, n)``, and the final prototypes
+    ``(N, n)``: node ``i`` takes its updates ``w ← w + ε_k (x_k − w)`` in the order of its samples."""
+    count = x.shape[0]
+    order = torch.argsort(winner, stable=True)  # samples grouped by winner, in time order within a group
+    grouped = winner[order]
+    index = torch.arange(count, device=x.device)
+    first = torch.ones(count, dtype=torch.bool, device=x.device)
+    first[1:] = grouped[1:] != grouped[:-1]
+    position = index - torch.where(first, index, 0).cummax(0).values  # 0 for a node's first sample, 1, ...
+    by_round = order[torch.argsort(position, stable=True)]
+    cur = start.clone()
+    after = torch.empty_like(x)
+    offset = 0
+    for size in torch.bincount(position).tolist():  # one host read; every node at most once a round
+        ks = by_round[offset : offset + size]
+        offset += size
+        nodes = winner[ks]
+        before = cur.index_select(0, nodes)
+        moved = before + step[ks, None] * (x.index_select(0, ks) - before)
+        cur.index_copy_(0, nodes, moved)
+        after.index_copy_(0, ks, moved)
+    return after, cur
+
+
+def _distances_in_time(x: Tensor, start: Tensor, after: Tensor, winner: Tensor) -> Tensor:
+    """``‖x_k − w_i‖²`` with ``w_i`` the prototype as it is just before sample k (``winner[k']`` moved to
+    ``after[k']`` at every k' < k): ``(K, N)``, coordinates summed in order as in ``neural_gas``."""
+    count, big_n = x.shape[0], start.shape[0]
+    times = torch.arange(count, device=x.device)
+    hit = torch.full((count, big_n), -1, dtype=torch.long, device=x.device)
+    hit.scatter_(1, winner[:, None], times[:, None])
+    last = hit.cummax(0).values  # the last sample up to k that moved node i (-1: none)
+    last = torch.cat((torch.full_like(last[:1], -1), last[:-1]))  # ... before k
+    moved = last >= 0
+    last = last.clamp(min=0)
+    n = x.shape[1]
+    if n > 4:  # sum the coordinates the way neural_gas's (diff * diff).sum(-1) does
+        state = torch.where(moved[..., None], after[last], start[None])
+        return (x[:, None, :] - state).pow(2).sum(-1)
+    out = torch.zeros(count, big_n, dtype=x.dtype, device=x.device)
+    for j in range(n):  # one coordinate after another: the order of that sum for n <= 4
+        w_j = torch.where(moved, after[:, j][last], start[:, j][None, :])
+        out += (x[:, j, None] - w_j).square_()
+    return out
 
 
 def growing_neural_gas(
-    w: np.ndarray,
-    adj: np.ndarray,
-    age: np.ndarray,
-    err: np.ndarray,
-    xs: np.ndarray,
+    w: Tensor,
+    adj: Tensor,
+    age: Tensor,
+    err: Tensor,
+    xs: Tensor,
     steps: int,
     max_units: int,
     settings: GNGSettings,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, float]:
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, int, Tensor]:
     """Growing neural gas (Fritzke 1995, SPEC §4.3), one sample of ``xs: (K, n)`` after another.
 
-    ``w: (N, n)`` prototypes, ``adj: (N, N)`` bool, ``age: (N, N)`` int, ``err: (N,)`` accumulated
+    ``w: (N, n)`` prototypes, ``adj: (N, N)`` bool, ``age: (N, N)`` long, ``err: (N,)`` accumulated
     errors, ``steps`` samples seen so far. The winner moves by ``eps_b``, its neighbours by ``eps_n``;
     edges older than ``age_max`` die and a node that loses its last edge is removed (while at least
     two remain); every ``insert_every`` samples a node is inserted between the node of largest error
     and its worst neighbour, up to ``max_units``; errors decay by ``decay`` per sample (``settings``).
+    The graph changes size, so each sample reads its winners back to the host.
 
     Returns the new ``(w, adj, age, err)``, ``origin: (N',)`` (the index each node had before this
-    call, ``-1`` for an inserted one), the new ``steps`` and the mean quantisation error.
+    call, ``-1`` for an inserted one), the new ``steps`` and the sum of the quantisation errors.
     """
     eps_b, eps_n, age_max, insert_every, alpha, decay = (
         settings.eps_b,
@@ -179,39 +284,47 @@ def growing_neural_gas(
         settings.alpha,
         settings.decay,
     )
-    origin = np.arange(w.shape[0])
-    qerr = 0.0
-    for k in range(xs.shape[0]):
-        diff = xs[k] - w
-        d = np.einsum("ij,ij->i", diff, diff)
-        s1, s2 = (int(v) for v in np.argpartition(d, 1)[:2])
-        if d[s2] < d[s1]:
-            s1, s2 = s2, s1
-        qerr += float(d[s1])
-        nb = adj[s1].copy()
+    w, adj, age, err = w.clone(), adj.clone(), age.clone(), err.clone()
+    origin = torch.arange(w.shape[0], device=w.device)
+    qerr = torch.zeros((), dtype=w.dtype, device=w.device)
+    for xk in xs.unbind(0):
+        diff = xk - w
+        d = (diff * diff).sum(-1)
+        best, pair = torch.topk(d, 2, largest=False)
+        s1, s2 = pair.tolist()
+        qerr = qerr + best[0]
+        nb = adj[s1].clone()
         err[s1] += d[s1]
         w[s1] += eps_b * diff[s1]
-        w[nb] += eps_n * diff[nb]
+        w += (eps_n * diff) * nb[:, None]  # the neighbours (w + 0 elsewhere)
         if connect_winners(adj, age, s1, s2, age_max):  # some edge died: remove the nodes left isolated
-            isolated = ~adj.any(axis=1)
-            if isolated.any() and w.shape[0] - int(isolated.sum()) >= 2:
+            isolated = ~adj.any(dim=1)
+            alone = int(isolated.sum())
+            if alone and w.shape[0] - alone >= 2:
                 keep = ~isolated
                 w, err, origin = w[keep], err[keep], origin[keep]
                 adj, age = adj[keep][:, keep], age[keep][:, keep]
         steps += 1
         if steps % insert_every == 0 and w.shape[0] < max_units:
-            qn = int(np.argmax(err))
-            if adj[qn].any():
-                fn = int(np.argmax(np.where(adj[qn], err, -np.inf)))
+            qn = int(err.argmax())
+            if bool(adj[qn].any()):
+                fn = int(torch.where(adj[qn], err, -math.inf).argmax())
                 r = w.shape[0]
-                w = np.concatenate((w, 0.5 * (w[qn] + w[fn])[None]))
-                adj = np.pad(adj, ((0, 1), (0, 1)))
-                age = np.pad(age, ((0, 1), (0, 1)))
+                w = torch.cat((w, 0.5 * (w[qn] + w[fn])[None]))
+                adj, age = _grown(adj), _grown(age)
                 adj[qn, fn] = adj[fn, qn] = False
                 adj[qn, r] = adj[r, qn] = adj[fn, r] = adj[r, fn] = True
                 err[qn] *= alpha
                 err[fn] *= alpha
-                err = np.concatenate((err, err[qn : qn + 1]))
-                origin = np.concatenate((origin, [-1]))
+                err = torch.cat((err, err[qn : qn + 1]))
+                origin = torch.cat((origin, origin.new_full((1,), -1)))
         err *= decay
-    return w, adj, age, err, origin, steps, qerr / xs.shape[0]
+    return w, adj, age, err, origin, steps, qerr
+
+
+def _grown(t: Tensor) -> Tensor:
+    """An ``(N, N)`` tensor with a zero row and column appended: ``(N + 1, N + 1)``."""
+    big_n = t.shape[0]
+    out = t.new_zeros(big_n + 1, big_n + 1)
+    out[:big_n, :big_n] = t
+    return out

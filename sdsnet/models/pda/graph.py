@@ -2,8 +2,9 @@
 ages, and the inhibition and blocking that take GCs out of the diffusion.
 
 The GCs are a symmetric ``(N, N)`` bool adjacency without diagonal, learnt by competitive Hebbian
-learning (``connect_winners``, with ``age (N, N)`` counting the winner's steps since each edge
-was last refreshed). A new obstacle is signalled, without retraining, by *inhibiting* GCs
+learning (``connect_winners`` for one sample, ``connect_winners_batch`` for a batch in sample order,
+with ``age (N, N)`` counting the winner's steps since each edge was last refreshed). A new
+obstacle is signalled, without retraining, by *inhibiting* GCs
 (``inhibited (N, N)`` bool, e.g. those ``crossing_edges`` finds) or *blocking* nodes (``blocked
 (N,)`` bool: all their GCs); ``conductance`` is what is left to carry the diffusion.
 """
@@ -11,17 +12,17 @@ was last refreshed). A new obstacle is signalled, without retraining, by *inhibi
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
-import numpy as np
 import torch
 from torch import Tensor
 
 
-def connect_winners(adj: np.ndarray, age: np.ndarray, winner: int, runner_up: int, max_age: float) -> bool:
+def connect_winners(adj: Tensor, age: Tensor, winner: int, runner_up: int, max_age: float) -> bool:
     """Competitive Hebbian learning with ageing, in place on a symmetric ``adj (N, N)`` and ``age (N, N)``.
 
     The winner's edges age by one, the winner–runner-up edge is created (or refreshed) with age 0,
-    and the winner's edges older than ``max_age`` die. Returns whether any edge died.
+    and the winner's edges older than ``max_age`` die. Returns whether any edge died (a host read).
     """
     row = age[winner]
     row += adj[winner]
@@ -34,6 +35,80 @@ def connect_winners(adj: np.ndarray, age: np.ndarray, winner: int, runner_up: in
         adj[old, winner] = False
     age[:, winner] = row
     return died
+
+
+def connect_winners_batch(
+    adj: Tensor,
+    age: Tensor,
+    winner: Tensor,
+    runner_up: Tensor,
+    max_age: Tensor,
+    valid: Tensor,
+    before: Callable[[Tensor], None] | None = None,
+) -> tuple[Tensor, Tensor]:
+    """``connect_winners`` for the samples of a batch in turn (those where ``valid: (K,)`` holds), in place.
+
+    ``winner``, ``runner_up``: ``(K,)`` long; ``max_age``: ``(K,)``. The same result as the loop, with
+    the samples as one event list per edge: an edge changes only when one of its ends wins. Along
+    its events it ages by one while it lives, is reset to age 0 (and lives) when its two ends are
+    winner and runner-up, and dies at the first event that leaves it older than that sample's
+    ``max_age``; so per edge the last reset (or the state before the batch) and the events after
+    it give the final state (a segmented scan). Assumes a symmetric ``age``.
+
+    Returns the flat indices ``i·N + j`` (both directions) of the edges the batch touched, ``(E,)``,
+    and whether each still lives, ``(E,)`` bool (the control connections of the dead ones are cleared).
+    Only those entries of ``adj`` and ``age`` (viewed as ``(N²,)``) are written; ``before`` gets them first.
+    """
+    big_n = adj.shape[0]
+    dev = adj.device
+    ks = valid.nonzero().squeeze(-1)  # one host read (the size of the event list follows from it)
+    a, b, limit = winner[ks], runner_up[ks], max_age[ks]
+    refreshed = torch.zeros_like(adj)
+    refreshed[a, b] = True
+    refreshed[b, a] = True
+    rows = (adj | refreshed)[a]  # (K', N): the edges alive before the batch or refreshed in it, at each winner
+    event, other = rows.nonzero(as_tuple=True)  # in sample order
+    if event.numel() == 0:
+        empty = torch.zeros(0, dtype=torch.long, device=dev)
+        return empty, torch.zeros(0, dtype=torch.bool, device=dev)
+    ai = a[event]
+    edge = torch.minimum(ai, other) * big_n + torch.maximum(ai, other)
+    edge, order = torch.sort(edge, stable=True)  # per edge, its events in sample order
+    event, other = event[order], other[order]
+    reset = other == b[event]  # winner and runner-up are this edge's ends
+    limit = limit[event]
+    count = edge.numel()
+    index = torch.arange(count, device=dev)
+    first = torch.ones(count, dtype=torch.bool, device=dev)
+    first[1:] = edge[1:] != edge[:-1]
+    last = torch.ones(count, dtype=torch.bool, device=dev)
+    last[:-1] = first[1:]
+    seg_first = first | reset
+    seg_start = torch.where(seg_first, index, 0).cummax(0).values
+    from_reset = reset[seg_start]  # the segment starts at a reset (else: the state before the batch)
+    alive0 = adj.view(-1)[edge]
+    age0 = age.view(-1)[edge]
+    steps = index - seg_start + (~from_reset).long()  # events since the segment's starting state
+    aged = torch.where(from_reset, 0, age0) + steps
+    lives = from_reset | alive0  # alive at the segment's start
+    dies = lives & (steps >= 1) & (aged > limit)
+    segment = seg_first.long().cumsum(0) - 1
+    first_death = torch.full((count,), count, dtype=torch.long, device=dev)  # per segment (at most one per event)
+    first_death.scatter_reduce_(0, segment, torch.where(dies, index, count), reduce="amin")
+    ends = last.nonzero().squeeze(-1)  # each edge's last event
+    death = first_death[segment[ends]]
+    died = death < count
+    alive = lives[ends] & ~died
+    age_end = torch.where(died, aged[death.clamp(max=count - 1)], torch.where(lives[ends], aged[ends], age0[ends]))
+    e = edge[ends]
+    i, j = e // big_n, e % big_n
+    both = torch.cat((i * big_n + j, j * big_n + i))
+    alive2, age2 = torch.cat((alive, alive)), torch.cat((age_end, age_end)).to(age.dtype)
+    if before is not None:
+        before(both)
+    adj.view(-1).index_copy_(0, both, alive2)
+    age.view(-1).index_copy_(0, both, age2)
+    return both, alive2
 
 
 def conductance(adjacency: Tensor, inhibited: Tensor | None = None, blocked_nodes: Tensor | None = None) -> Tensor:

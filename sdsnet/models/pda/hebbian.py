@@ -7,11 +7,14 @@ best matches ``q̇`` (positive cosine) learns too: running means of ``κ u`` int
 ``κ q̇`` into ``Ξ_ij``, with ``κ = 1`` or, with ``kappa``, the factor that makes ``W_ij`` the action
 that moves the plant along the whole edge in ``edge_time`` seconds.
 
-All running means use ``η = 1/n`` (the exact mean of what was associated), batched and in place.
+All running means use ``η = 1/n`` (the exact mean of what was associated), batched and in place;
+a ``mask`` leaves pairs out without indexing (no host read), and only the rows a batch hits are
+rewritten (``before(rows)`` is called first, so a caller can keep what they held).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import torch
@@ -28,25 +31,47 @@ class Connections(NamedTuple):
     count: Tensor
 
 
-def running_mean(mean_u: Tensor, mean_xi: Tensor, count: Tensor, index: Tensor, u: Tensor, xi: Tensor) -> None:
-    """In place: running means with ``η = 1/n`` of ``u`` and ``xi`` into rows ``index`` (batched, exact)."""
+def running_mean(
+    mean_u: Tensor,
+    mean_xi: Tensor,
+    count: Tensor,
+    index: Tensor,
+    u: Tensor,
+    xi: Tensor,
+    mask: Tensor | None = None,
+) -> None:
+    """In place: running means with ``η = 1/n`` of ``u`` and ``xi`` into rows ``index`` (batched, exact).
+
+    Pairs where ``mask`` is false count for nothing (their ``index`` must still be a valid row). Only
+    the rows in ``index`` are written."""
     rows = mean_u.shape[0]
-    add = torch.bincount(index, minlength=rows)
-    sum_u = torch.zeros_like(mean_u).index_add_(0, index, u)
-    sum_xi = torch.zeros_like(mean_xi).index_add_(0, index, xi)
-    hit = add > 0
-    total = (count + add).to(mean_u.dtype).clamp(min=1.0).unsqueeze(-1)
+    if mask is None:
+        ones = torch.ones_like(index)
+    else:
+        ones = mask.to(index.dtype)
+        u = torch.where(mask.unsqueeze(-1), u, torch.zeros((), dtype=u.dtype, device=u.device))
+        xi = torch.where(mask.unsqueeze(-1), xi, torch.zeros((), dtype=xi.dtype, device=xi.device))
+    add = torch.zeros(rows, dtype=index.dtype, device=index.device).index_add_(0, index, ones)[index]
+    sum_u = torch.zeros_like(mean_u).index_add_(0, index, u)[index]
+    sum_xi = torch.zeros_like(mean_xi).index_add_(0, index, xi)[index]
+    old_u, old_xi, old_count = mean_u[index], mean_xi[index], count[index]
+    hit = (add > 0).unsqueeze(-1)
+    total = (old_count + add).to(mean_u.dtype).clamp(min=1.0).unsqueeze(-1)
     addf = add.to(mean_u.dtype).unsqueeze(-1)
-    new_u = mean_u + (sum_u - addf * mean_u) / total
-    new_xi = mean_xi + (sum_xi - addf * mean_xi) / total
-    mean_u.copy_(torch.where(hit.unsqueeze(-1), new_u, mean_u))
-    mean_xi.copy_(torch.where(hit.unsqueeze(-1), new_xi, mean_xi))
-    count.add_(add)
+    new_u = old_u + (sum_u - addf * old_u) / total
+    new_xi = old_xi + (sum_xi - addf * old_xi) / total
+    # a row hit twice gets the same value twice
+    mean_u.index_copy_(0, index, torch.where(hit, new_u, old_u))
+    mean_xi.index_copy_(0, index, torch.where(hit, new_xi, old_xi))
+    count.index_copy_(0, index, old_count + add.to(count.dtype))
 
 
-def associate_nodes(nodes: Connections, corr: Tensor, cross: Tensor, i: Tensor, qdot: Tensor, u: Tensor) -> None:
+def associate_nodes(
+    nodes: Connections, corr: Tensor, cross: Tensor, i: Tensor, qdot: Tensor, u: Tensor, mask: Tensor | None = None
+) -> None:
     """In place: the pairs ``(q̇, u)`` (``(B, n)``, ``(B, m)``) into their winners ``i: (B,)``: the node
-    means and the correlations ``corr (N, n+1, n+1) = ⟨φ φᵀ⟩``, ``cross (N, n+1, m) = ⟨φ uᵀ⟩``, ``φ = [q̇, 1]``."""
+    means and the correlations ``corr (N, n+1, n+1) = ⟨φ φᵀ⟩``, ``cross (N, n+1, m) = ⟨φ uᵀ⟩``, ``φ = [q̇, 1]``.
+    Pairs where ``mask`` is false are left out."""
     big_n = nodes.count.shape[0]
     phi = torch.cat((qdot, torch.ones_like(qdot[:, :1])), dim=-1)
     running_mean(
@@ -56,8 +81,9 @@ def associate_nodes(nodes: Connections, corr: Tensor, cross: Tensor, i: Tensor, 
         i,
         (phi.unsqueeze(-1) * phi.unsqueeze(-2)).flatten(1),
         (phi.unsqueeze(-1) * u.unsqueeze(-2)).flatten(1),
+        mask,
     )
-    running_mean(nodes.action, nodes.response, nodes.count, i, u, qdot)
+    running_mean(nodes.action, nodes.response, nodes.count, i, u, qdot, mask)
 
 
 def associate_edges(
@@ -69,12 +95,15 @@ def associate_edges(
     u: Tensor,
     kappa: bool = False,
     edge_time: float = 0.05,
+    mask: Tensor | None = None,
+    before: Callable[[Tensor], None] | None = None,
 ) -> Tensor:
     """In place: each pair into the interneuron ``i→j`` of its winner's GC best aligned with ``q̇``.
 
     ``nodes_q (N, n)`` the prototypes in ``q`` units, ``adjacency (N, N)`` the GCs, ``i: (B,)`` the
-    winners, ``qdot: (B, n)``, ``u: (B, m)``. Returns ``(B,)`` bool: the pairs that found an edge
-    (cosine > 0).
+    winners, ``qdot: (B, n)``, ``u: (B, m)``; pairs where ``mask`` is false are left out. ``before``
+    gets the flat rows ``i·N + j`` (of ``edges`` viewed as ``(N², ·)``) before they change. Returns
+    ``(B,)`` bool: the pairs that found an edge (cosine > 0) and count.
     """
     big_n, n = nodes_q.shape
     m = u.shape[-1]
@@ -89,19 +118,22 @@ def associate_edges(
     cos = torch.where(adjacency[i], cos, torch.full_like(cos, -float("inf")))
     best, j = cos.max(dim=-1)
     ok = best > 0
-    if not bool(ok.any()):
-        return ok
-    i, j, qdot, u = i[ok], j[ok], qdot[ok], u[ok]
+    if mask is not None:
+        ok = ok & mask
     if kappa:
-        k = dot[ok].gather(1, j.unsqueeze(-1)) / (edge_time * speed[ok] ** 2)
+        k = dot.gather(1, j.unsqueeze(-1)) / (edge_time * speed**2)
         u, qdot = k * u, k * qdot
+    rows = i * big_n + j
+    if before is not None:
+        before(rows)
     running_mean(
         edges.action.view(big_n * big_n, m),
         edges.response.view(big_n * big_n, n),
         edges.count.view(big_n * big_n),
-        i * big_n + j,
+        rows,
         u,
         qdot,
+        ok,
     )
     return ok
 

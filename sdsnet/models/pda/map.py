@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from sdsnet.models.base import LearnedInverse
+from sdsnet.models.base import LearnedInverse, to_floats
 from sdsnet.models.pda import gdl, graph, hebbian, planner, readout
 from sdsnet.models.pda.gdl import GDL_KINDS, GNGSettings, NeuralGasSchedule
 from sdsnet.models.pda.readout import LocalFit
@@ -194,10 +194,14 @@ class PDAMap(LearnedInverse):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     # ------------------------------------------------------------------ learning
-    def learn(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
-        """One online step from pairs ``(q, q̇, u)``: GDL, GCs, then CCs (``q, qdot: (B, n)``, ``u: (B, m)``)."""
-        stats = self.learn_geometry(q)
-        stats.update(self._associate(q, qdot, u))
+    def learn(self, q: Tensor, qdot: Tensor, u: Tensor, mask: Tensor | None = None) -> dict[str, Tensor | float]:
+        """One online step from pairs ``(q, q̇, u)``: GDL, GCs, then CCs (``q, qdot: (B, n)``, ``u: (B, m)``;
+        the pairs where ``mask`` is false are left out)."""
+        if self.gdl == "gng" and self.guarded:  # a GNG resizes its buffers: the guard keeps the whole state
+            snapshot = {k: v.detach().clone() for k, v in self.state_dict().items()}
+            self.journal_undo(lambda kept: None if bool(kept) else self.load_state_dict(snapshot))
+        stats = self._geometry(q, mask)
+        stats.update(self._associate(q, qdot, u, mask))
         return stats
 
     def learn_geometry(self, q: Tensor) -> dict[str, float]:
@@ -206,46 +210,69 @@ class PDAMap(LearnedInverse):
         Returns ``quantisation_error`` (mean squared distance of each sample to its winner just
         before that sample's update, in normalised units), ``units`` and ``edges``.
         """
+        return to_floats(self._geometry(q, None))
+
+    def _geometry(self, q: Tensor, mask: Tensor | None) -> dict[str, Tensor | float]:
+        """``learn_geometry`` on the samples where ``mask`` holds, with the statistics as tensors."""
         x = self._x(q).detach()
         if x.shape[0] == 0:
-            return {"quantisation_error": 0.0, "units": float(self.num_nodes), "edges": float(self.num_edges())}
-        qerr = self._neural_gas(x) if self.gdl == "neural_gas" else self._gng(x)
-        hebbian.forget_dead_edges(self._edges(), self.adjacency)  # control connections of dead edges
+            return {"quantisation_error": 0.0, "units": float(self.num_nodes), "edges": self._edge_count()}
+        valid = torch.ones(x.shape[0], dtype=torch.bool, device=x.device) if mask is None else mask
+        if self.gdl == "neural_gas":
+            qerr = self._neural_gas(x, valid)
+        else:
+            qerr = self._gng(x, valid)
         self._fit = None
-        return {"quantisation_error": qerr, "units": float(self.num_nodes), "edges": float(self.num_edges())}
+        return {"quantisation_error": qerr, "units": float(self.num_nodes), "edges": self._edge_count()}
 
-    def _neural_gas(self, x: Tensor) -> float:
-        """``gdl.neural_gas`` on the CPU copies of the GDL buffers, then back."""
-        w = self.prototypes.detach().cpu().numpy().copy()
-        adj = self.adjacency.cpu().numpy().copy()
-        age = self.edge_age.cpu().numpy().copy()
-        xs = x.detach().cpu().numpy().astype(w.dtype, copy=False)
-        eps, lam, t_max = self.ng.at(int(self.gdl_steps), xs.shape[0])
-        qerr = gdl.neural_gas(w, adj, age, xs, eps, lam, t_max)
-        self.prototypes.copy_(torch.from_numpy(w))
-        self.adjacency.copy_(torch.from_numpy(adj))
-        self.edge_age.copy_(torch.from_numpy(age))
-        self.gdl_steps += xs.shape[0]
-        return qerr
+    def _edge_count(self) -> Tensor:
+        return self.adjacency.sum().to(self.prototypes.dtype) / 2
 
-    def _gng(self, x: Tensor) -> float:
-        """``gdl.growing_neural_gas``; the per-node buffers follow (control data of surviving nodes is kept)."""
-        w = self.prototypes.detach().cpu().numpy().copy()
-        adj = self.adjacency.cpu().numpy().copy()
-        age = self.edge_age.cpu().numpy().copy()
-        err = self.error.detach().cpu().numpy().copy()
-        xs = x.detach().cpu().numpy().astype(w.dtype, copy=False)
-        w, adj, age, err, origin, steps, qerr = gdl.growing_neural_gas(
-            w, adj, age, err, xs, int(self.gdl_steps), self.units, self.gng
+    def _neural_gas(self, x: Tensor, valid: Tensor) -> Tensor:
+        """``gdl.neural_gas`` and ``graph.connect_winners_batch`` on the buffers, in place; the control
+        connections of the edges that died are cleared. Returns the mean quantisation error."""
+        for t in (self.prototypes, self.gdl_steps):
+            self.journal(t)
+        eps, lam, max_age = self.ng.at(self.gdl_steps, valid)
+        best, winner, runner_up = gdl.neural_gas(self.prototypes, x, valid, eps, lam)
+        flat = (self.adjacency.view(-1), self.edge_age.view(-1))
+
+        def before(index: Tensor) -> None:
+            for t in flat:
+                self.journal(t, index)
+
+        touched, alive = graph.connect_winners_batch(
+            self.adjacency, self.edge_age, winner, runner_up, max_age, valid, before=before
         )
-        self._reindex(torch.from_numpy(origin).to(self.prototypes.device))
-        dev = self.prototypes.device
-        self.prototypes.copy_(torch.from_numpy(w).to(dev))
-        self.adjacency.copy_(torch.from_numpy(adj).to(dev))
-        self.edge_age.copy_(torch.from_numpy(age).to(dev))
-        self.error.copy_(torch.from_numpy(err).to(dev))
+        if touched.numel():  # what died here had control connections (none elsewhere: they die with their edge)
+            for t in self._edge_rows():
+                self.journal(t, touched)
+                keep = alive.view(-1, *([1] * (t.dim() - 1)))
+                t.index_copy_(0, touched, torch.where(keep, t.index_select(0, touched), 0))
+        count = valid.sum()
+        self.gdl_steps += count
+        zero = torch.zeros((), dtype=best.dtype, device=best.device)
+        return torch.where(valid, best, zero).cumsum(0)[-1] / count  # summed in sample order
+
+    def _gng(self, x: Tensor, valid: Tensor) -> Tensor:
+        """``gdl.growing_neural_gas`` on the samples of ``valid`` (read back to the host); the per-node buffers
+        follow (control data of surviving nodes is kept). Returns the mean quantisation error."""
+        xs = x[valid]
+        if xs.shape[0] == 0:
+            return torch.full((), math.nan, dtype=x.dtype, device=x.device)
+        w, adj, age, err, origin, steps, qerr = gdl.growing_neural_gas(
+            self.prototypes, self.adjacency, self.edge_age, self.error, xs, int(self.gdl_steps), self.units, self.gng
+        )
+        self._reindex(origin)
+        self.prototypes.copy_(w)
+        self.adjacency.copy_(adj)
+        self.edge_age.copy_(age)
+        self.error.copy_(err)
         self.gdl_steps.fill_(steps)
-        return qerr
+        hebbian.forget_dead_edges(self._edges(), self.adjacency)
+        for t in (self.prototypes, self.error):  # for the guard's finiteness check (the snapshot undoes)
+            self.journal(t)
+        return qerr / xs.shape[0]
 
     def learn_controls(self, q_from: Tensor, q_to: Tensor, u: Tensor, tau: float) -> dict[str, float]:
         """Motor babbling: ``u: (B, m)`` held for ``tau`` s moved the plant from ``q_from`` to ``q_to`` (``(B, n)``).
@@ -254,27 +281,50 @@ class PDAMap(LearnedInverse):
         """
         if not tau > 0:
             raise ValueError(f"learn_controls: tau={tau} must be > 0")
-        return self._associate(q_from, (q_to - q_from) / tau, u)
+        return to_floats(self._associate(q_from, (q_to - q_from) / tau, u, None))
 
     def _edges(self) -> hebbian.Connections:
         return hebbian.Connections(self.cc_action, self.cc_response, self.cc_count)
 
+    def _edge_rows(self) -> tuple[Tensor, Tensor, Tensor]:
+        """The control connections viewed as ``(N², ·)`` rows ``i·N + j``."""
+        rows = self.num_nodes**2
+        return self.cc_action.view(rows, self.m), self.cc_response.view(rows, self.n), self.cc_count.view(rows)
+
     def _nodes(self) -> hebbian.Connections:
         return hebbian.Connections(self.node_action, self.node_response, self.node_count)
 
-    def _associate(self, q: Tensor, qdot: Tensor, u: Tensor) -> dict[str, float]:
+    def _associate(self, q: Tensor, qdot: Tensor, u: Tensor, mask: Tensor | None) -> dict[str, Tensor | float]:
         """Hebbian association of actions with responses on the nodes and interneurons (``hebbian``)."""
         dtype = self.prototypes.dtype
         q, qdot, u = q.to(dtype), qdot.to(dtype), u.to(dtype)
         if q.shape[0] == 0:
             return {"associated": 0.0}
         i = self.winner(q)
-        hebbian.associate_nodes(self._nodes(), self.node_corr, self.node_cross, i, qdot, u)
+        for t in (self.node_action, self.node_response, self.node_count, self.node_corr, self.node_cross):
+            self.journal(t, i)
+        hebbian.associate_nodes(self._nodes(), self.node_corr, self.node_cross, i, qdot, u, mask)
+        rows = self._edge_rows()
+
+        def before(index: Tensor) -> None:
+            for t in rows:
+                self.journal(t, index)
+
         ok = hebbian.associate_edges(
-            self._edges(), self.nodes_q(), self.adjacency, i, qdot, u, kappa=self.kappa, edge_time=self.edge_time
+            self._edges(),
+            self.nodes_q(),
+            self.adjacency,
+            i,
+            qdot,
+            u,
+            kappa=self.kappa,
+            edge_time=self.edge_time,
+            mask=mask,
+            before=before,
         )
         self._fit = None
-        return {"associated": float(ok.to(dtype).mean())}
+        counted = q.shape[0] if mask is None else mask.sum()
+        return {"associated": ok.sum().to(dtype) / counted}
 
     # ------------------------------------------------------------------ read-out 1: local affine inverse
     def _fitted(self) -> tuple[Tensor, Tensor]:
