@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 import torch
@@ -43,12 +44,22 @@ def test_learning_loop_learns_and_sds_compensates(tmp_path):
     assert ckpt["train_state"]["episode"] == 4
 
 
-def test_resume_gives_the_uninterrupted_result(tmp_path):
-    full, _ = train(compose_cfg(SMALL, tmp_path / "full"), tmp_path / "full")
-    part_cfg = compose_cfg([*SMALL, "experiment.train.episodes=2"], tmp_path / "part")
+# a test model with the older learn(q, qdot, u) contract, and shipped networks learning with masks
+NETWORK_VARIANTS = {
+    "toy": SMALL[1:3],
+    "pda": ["network=pda", "network.units=40", "network.anneal_steps=3000"],  # annealed within the run
+    "llm": ["network=llm"],
+}
+
+
+@pytest.mark.parametrize("variant", list(NETWORK_VARIANTS))
+def test_resume_gives_the_uninterrupted_result(tmp_path, variant):
+    small = [SMALL[0], *NETWORK_VARIANTS[variant], *SMALL[3:]]
+    full, _ = train(compose_cfg(small, tmp_path / "full"), tmp_path / "full")
+    part_cfg = compose_cfg([*small, "experiment.train.episodes=2"], tmp_path / "part")
     train(part_cfg, tmp_path / "part")
     resumed, _ = train(
-        compose_cfg([*SMALL, f"resume={tmp_path / 'part' / 'checkpoint.pt'}"], tmp_path / "res"), tmp_path / "res"
+        compose_cfg([*small, f"resume={tmp_path / 'part' / 'checkpoint.pt'}"], tmp_path / "res"), tmp_path / "res"
     )
     assert resumed["runs"] == full["runs"]
     for key in ("control_steps", "network_error_rel", "sp_lambda_min", "units"):
@@ -57,9 +68,46 @@ def test_resume_gives_the_uninterrupted_result(tmp_path):
     b = torch.load(tmp_path / "res" / "checkpoint.pt", weights_only=True)
     for k, v in a["model_state"].items():
         assert torch.equal(v, b["model_state"][k]), k
-    assert json.dumps(a["train_state"]["history"]["learn/network_error_rel"]) == json.dumps(
-        b["train_state"]["history"]["learn/network_error_rel"]
+    ha, hb = a["train_state"]["history"], b["train_state"]["history"]
+    learnt = {k for k in ha if k.startswith(("learn/", "track/"))}
+    assert learnt == {k for k in hb if k.startswith(("learn/", "track/"))} and "learn/rejected_updates" in learnt
+    for key in learnt:  # every statistic of the learning episodes, bit for bit (NaN included)
+        assert json.dumps(ha[key]) == json.dumps(hb[key]), key
+
+
+def test_episode_statistics_are_the_means_of_the_accepted_updates(tmp_path):
+    """``run_episode`` sums every statistic on the device and reads it back once: the row holds each
+    one's mean over the updates that learnt something (an element still running) and were kept."""
+    cfg = compose_cfg(
+        [
+            "experiment=learn_bioreactor",
+            "network=cmac",
+            "experiment.train.batch=8",
+            "experiment.train.episode_s=10",
+            "experiment.train.progress=false",
+        ],
+        tmp_path,
     )
+    learner = prepare(cfg).learner
+    network = learner.network
+    seen = []
+    update = network.update_tensors
+
+    def recording(q, qdot, u, mask=None):  # noqa: ANN001
+        stats = update(q, qdot, u, mask)
+        seen.append(({k: float(v) for k, v in stats.items()}, bool(mask.any())))
+        return stats
+
+    network.update_tensors = recording
+    for _ in range(2):  # babbling (pairs leave the region), then SDS
+        seen.clear()
+        row = learner.run_episode()
+        kept = [stats for stats, learnt in seen if learnt and stats["rejected"] == 0.0]
+        assert kept and row["learn/rejected_updates"] == sum(s["rejected"] for s, _ in seen)
+        for key in ("loss", "outside"):
+            values = [s[key] for s in kept if math.isfinite(s[key])]
+            assert row[f"learn/{key}"] == pytest.approx(sum(values) / len(values), rel=1e-12)
+    assert row["learn/control_steps"] == learner.control_steps > 0
 
 
 def test_resume_from_another_network_or_a_tracking_run_is_a_clear_error(tmp_path):

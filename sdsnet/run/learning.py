@@ -167,7 +167,6 @@ class Probe:
         return {"network_error_rel": err, "sp_lambda_min": lam, "coverage": coverage}
 
 
-
 class OnlineLearner:
     """The state of one online-learning run and its loop body (``run_episode``).
 
@@ -210,7 +209,10 @@ class OnlineLearner:
         self.history = {k: list(v) for k, v in ts["history"].items()}
 
     def run_episode(self) -> dict[str, float]:
-        """One episode of ``batch`` plants: measure → control → step → learn; returns its statistics."""
+        """One episode of ``batch`` plants: measure → control → step → learn; returns its statistics.
+
+        Nothing is read back to the host inside the loop: the pairs of elements that left the domain
+        are masked out of the update, and the statistics are summed on the device and read once."""
         s, plant, network, controller = self.s, self.nominal, self.network, self.controller
         start = time.perf_counter()
         q = _uniform(self.gen, s.start_low, s.start_high, s.batch, self.like)
@@ -227,9 +229,8 @@ class OnlineLearner:
         sq_err = torch.zeros(s.batch, plant.n, dtype=plant.dtype, device=plant.device)
         samples = torch.zeros(s.batch, dtype=plant.dtype, device=plant.device)  # per element, until it diverged
         scale = plant.error_scale(q_star)
-        stats_sum: dict[str, float] = {}
-        stats_n: dict[str, int] = {}
-        rejected = 0
+        stats = _EpisodeStats()
+        pairs = torch.zeros((), dtype=torch.long, device=plant.device)
         for k in range(self.steps):
             with torch.no_grad():
                 u = held[k] if babbling else controller.act(q, q_star, active=active)
@@ -238,21 +239,18 @@ class OnlineLearner:
                 q_next = plant.advance(q, u, self.dt, self.n_sub, self.integrator)
                 ok = active & plant.in_domain(q_next) & torch.isfinite(u).all(-1)
                 response = (q_next - q) / self.control_dt  # the measured response over the interval
-                at = {"start": q, "midpoint": 0.5 * (q + q_next), "end": q_next}[s.pair_state]
-            if bool(ok.any()):  # the pair: (state, response) -> the effective action u = p(q, v) + w
-                stats = network.update(at[ok], response[ok], u[ok])
-                rejected += int(stats.get("rejected", 0.0))
-                for key, value in stats.items():  # every statistic learn() returns, averaged over the episode
-                    if key != "rejected" and math.isfinite(float(value)):
-                        stats_sum[key] = stats_sum.get(key, 0.0) + float(value)
-                        stats_n[key] = stats_n.get(key, 0) + 1
-            self.control_steps += int(ok.sum())
+                at = q if s.pair_state == "start" else q_next if s.pair_state == "end" else 0.5 * (q + q_next)
+            # the pair: (state, response) -> the effective action u = p(q, v) + w, for the elements still running
+            stats.add(network.update_tensors(at, response, u, mask=ok), learnt=ok.any())
+            pairs += ok.sum()
             with torch.no_grad():
                 q = torch.where(ok.unsqueeze(-1), q_next, q)
                 active = ok
                 err = 100.0 * (q - q_star) / scale
                 sq_err += torch.where(active.unsqueeze(-1), err.square(), torch.zeros_like(err))
                 samples += active.to(samples.dtype)
+        learnt, rejected = stats.means()  # the one host read of the episode's statistics
+        self.control_steps += int(pairs)
         self.wall_s += time.perf_counter() - start
         self.episode += 1
 
@@ -260,9 +258,75 @@ class OnlineLearner:
         rms = (sq_err[active].sum(0) / samples[active].sum()).sqrt()
         row = {f"track/rms_error_pct/{name}": float(rms[j]) for j, name in enumerate(plant.state_names)}
         row["track/diverged"] = float(s.batch - int(active.sum()))
-        row.update({f"learn/{k}": stats_sum[k] / stats_n[k] for k in stats_sum})
-        row["learn/rejected_updates"] = float(rejected)
+        row.update({f"learn/{k}": v for k, v in learnt.items()})
+        row["learn/rejected_updates"] = rejected
         row["learn/units"] = float(network.num_units())
         row["learn/control_steps"] = float(self.control_steps)
         row.update({f"learn/{k}": v for k, v in self.probe.measure(network).items()})
         return row
+
+
+class _EpisodeStats:
+    """The statistics ``update_tensors`` returns, summed over an episode without a host read until
+    ``means``: each one's mean over the accepted updates where it was finite (in the order ``learn``
+    returns them), and the number of rejected updates. Tensors are summed on the device; Python
+    numbers on the host, counted once the steps' acceptance is read back. A step that learnt nothing
+    (``learnt`` false: no element running) counts for nothing, as if ``update`` had not been called."""
+
+    def __init__(self) -> None:
+        self.order: list[str] = []  # every statistic, as learn() returns them
+        self.keys: list[str] | None = None  # those given as tensors
+        self.total: Tensor | None = None
+        self.count: Tensor | None = None
+        self.rejected: list[Tensor] = []
+        self.accepted: list[Tensor] = []
+        self.host: dict[str, list[tuple[int, float]]] = {}  # Python numbers: (step, value)
+
+    def add(self, stats: dict[str, Tensor | float], learnt: Tensor) -> None:
+        rejected = torch.as_tensor(stats["rejected"])
+        accepted = (rejected == 0) & learnt
+        step = len(self.rejected)
+        self.rejected.append(rejected.reshape(()))
+        self.accepted.append(accepted.reshape(()))
+        tensors = {k: v for k, v in stats.items() if k != "rejected" and isinstance(v, Tensor)}
+        for key, value in stats.items():
+            if key not in self.order and key != "rejected":
+                self.order.append(key)
+            if key != "rejected" and not isinstance(value, Tensor) and math.isfinite(value):
+                self.host.setdefault(key, []).append((step, float(value)))
+        if self.keys is None:
+            self.keys = []
+        new = [k for k in tensors if k not in self.keys]
+        if new:  # a statistic not seen before (e.g. after a rejected step that returned none)
+            self.keys += new
+            if self.total is not None:
+                pad = torch.zeros(len(new), dtype=self.total.dtype, device=self.total.device)
+                self.total, self.count = torch.cat((self.total, pad)), torch.cat((self.count, pad))
+        if not self.keys:
+            return
+        missing = torch.full((), math.nan, dtype=torch.float64, device=rejected.device)
+        values = torch.stack(
+            [tensors[k].detach().reshape(()).to(torch.float64) if k in tensors else missing for k in self.keys]
+        )
+        good = torch.isfinite(values) & accepted
+        values = torch.where(good, values, torch.zeros_like(values))
+        self.total = values if self.total is None else self.total + values
+        self.count = good.to(values.dtype) if self.count is None else self.count + good.to(values.dtype)
+
+    def means(self) -> tuple[dict[str, float], float]:
+        """``({statistic: mean}, rejected updates)``, with one host read."""
+        if not self.rejected:
+            return {}, 0.0
+        keys = self.keys or []
+        parts = [torch.stack(self.rejected).to(torch.float64), torch.stack(self.accepted).to(torch.float64)]
+        if keys:
+            parts += [self.total.to(torch.float64), self.count.to(torch.float64)]
+        flat = torch.cat(parts).tolist()
+        steps, k = len(self.rejected), len(keys)
+        rejected, accepted = flat[:steps], flat[steps : 2 * steps]
+        means = {key: (flat[2 * steps + j], flat[2 * steps + k + j]) for j, key in enumerate(keys)}
+        for key, values in self.host.items():
+            kept = [v for step, v in values if accepted[step] == 1.0]
+            means[key] = (sum(kept), float(len(kept)))
+        out = {key: means[key][0] / means[key][1] for key in self.order if key in means and means[key][1] > 0}
+        return out, float(sum(rejected))
