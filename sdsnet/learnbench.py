@@ -1,0 +1,84 @@
+"""Benchmark: pairs learnt per second by the online loop (SPEC §2.6), SDS-controlled, simulation included.
+
+    python -m sdsnet.learnbench [--networks rbf cmac llm mlp pda] [--batch 64 1024] [--seconds 5] [--device cpu]
+                                [--threads N] [--out learning.json]
+
+Workload: the main job's setting (``experiment=learn_bioreactor network=<name>``, composed from the
+shipped configs, so it is the real loop: measure → SDS control → step the plant → learn), with
+``experiment.train.batch`` plants learning in parallel. The babbling episodes and one SDS episode
+are a warm-up; then whole SDS episodes run until ``seconds`` have passed. The rate is the number of
+pairs the network was given (``OnlineLearner.control_steps``) over the loop's own time
+(``OnlineLearner.wall_s``: the per-episode probe and logging are left out).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import torch
+
+NETWORKS = ("rbf", "cmac", "llm", "mlp", "pda")
+
+
+def learning_throughput(
+    network: str, batch: int, seconds: float = 5.0, device: str = "cpu", dtype: torch.dtype = torch.float64
+) -> dict:
+    """Pairs per second the online loop learns with ``network`` (a ``conf/network`` name) on ``batch``
+    bioreactors under SDS control, simulation included; ``{"network", "batch", "pairs_per_s"}``."""
+    from sdsnet.run.config import compose_config
+    from sdsnet.run.online import Learn
+
+    if network not in NETWORKS:
+        raise ValueError(f"learning_throughput: network={network!r}; allowed: {list(NETWORKS)}")
+    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+        raise ValueError(f"learning_throughput: batch={batch!r} must be an integer >= 1")
+    if not seconds > 0:
+        raise ValueError(f"learning_throughput: seconds={seconds} must be > 0")
+    dtype_name = str(dtype).removeprefix("torch.")
+    cfg = compose_config(
+        [
+            "experiment=learn_bioreactor",
+            f"network={network}",
+            f"experiment.train.batch={batch}",
+            "experiment.train.progress=false",
+            f"device={device}",
+            f"dtype={dtype_name}",
+        ]
+    )
+    learner = Learn(cfg).learner
+    for _ in range(learner.s.babble_episodes + 1):  # warm-up: babbling, then one SDS episode
+        learner.run_episode()
+    pairs0, wall0 = learner.control_steps, learner.wall_s
+    while learner.wall_s - wall0 < seconds:
+        learner.run_episode()
+    pairs, wall = learner.control_steps - pairs0, learner.wall_s - wall0
+    return {"network": network, "batch": batch, "pairs_per_s": pairs / wall}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--networks", nargs="+", default=list(NETWORKS), choices=NETWORKS)
+    parser.add_argument("--batch", type=int, nargs="+", default=[64, 1024])
+    parser.add_argument("--seconds", type=float, default=5.0, help="timed seconds per measurement")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--dtype", default="float64", choices=["float64", "float32"])
+    parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
+    parser.add_argument("--out", default=None, help="also write the results as JSON here")
+    args = parser.parse_args()
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    results = []
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {args.device}, {args.dtype}")
+    for name in args.networks:
+        for batch in args.batch:
+            r = learning_throughput(name, batch, args.seconds, args.device, getattr(torch, args.dtype))
+            results.append(r)
+            print(f"{name:<5} batch {batch:>6}: {r['pairs_per_s']:.3g} pairs/s", flush=True)
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump({"learning": results}, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
