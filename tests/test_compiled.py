@@ -92,14 +92,23 @@ def _fig3_loop(batch: int, controller_cls=SDSController, **kwargs):  # noqa: ANN
     return plant, controller, Protocol(q0, setpoints, phase_s=5.0)
 
 
-def test_interval_compiles_without_graph_break():
-    """The bioreactor's SDS interval (controller + 50 fused Euler substeps + metrics) is one graph."""
-    torch._dynamo.utils.counters.clear()
-    plant, controller, protocol = _fig3_loop(3)
-    with torch.no_grad():
-        result = rollout(plant, controller, protocol, record=False, compile=True)
-    assert result.compiled and not bool(result.diverged.any())
-    assert dict(torch._dynamo.utils.counters["graph_break"]) == {}
+@pytest.mark.parametrize("batch", [1, 3])
+def test_interval_compiles_once_without_graph_break(batch):
+    """The bioreactor's SDS interval (controller + 50 fused Euler substeps + metrics) is one graph,
+    compiled once per batch size: a second rollout (new plant, model, controller objects) adds none
+    (a stride that flipped between intervals would recompile every call and fall back to eager)."""
+    counters = torch._dynamo.utils.counters
+    counters.clear()
+    for run in range(2):
+        plant, controller, protocol = _fig3_loop(batch)
+        with torch.no_grad():
+            result = rollout(plant, controller, protocol, record=False, compile=True)
+        assert result.compiled and not bool(result.diverged.any())
+        if run == 0:
+            graphs = counters["stats"]["unique_graphs"]
+            assert graphs <= 1  # 0 when an earlier test compiled this shape already
+    assert counters["stats"]["unique_graphs"] == graphs
+    assert dict(counters["graph_break"]) == {}
 
 
 def test_auto_policy_and_clear_errors():

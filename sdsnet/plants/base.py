@@ -257,9 +257,10 @@ def stack_columns(columns: Sequence[Tensor]) -> Tensor:
     """``torch.stack(columns, dim=-1)`` of k ``(B,)`` columns: ``(B, k)``. Inside ``torch.compile``
     the result is laid out column-major (a transposed ``(k, B)``), so that a buffer Inductor keeps
     between the fused loops is read contiguously along the batch and the loop over B vectorises."""
-    if not torch.compiler.is_compiling():
-        return torch.stack(tuple(columns), dim=-1)
-    return torch.stack(tuple(columns), dim=0).transpose(0, 1)
+    columns = tuple(columns)
+    if not torch.compiler.is_compiling() or columns[0].dim() != 1 or columns[0].shape[0] == 1:
+        return torch.stack(columns, dim=-1)  # (one row: the same strides as eager, so no stride guard flips)
+    return torch.stack(columns, dim=0).transpose(0, 1)
 
 
 def all_columns(x: Tensor) -> Tensor:

@@ -143,7 +143,7 @@ def interval(
     active = active & ~bad
     q = torch.where(active.unsqueeze(-1), q_new, q)
     if layout is not None:
-        q, u = layout(q), layout(u)
+        q, u, last_above, sq_sum = layout(q), layout(u), layout(last_above), layout(sq_sum)
     return q, u, active, diverged_at, last_above, sq_sum, k, err
 
 
@@ -155,7 +155,9 @@ def columns(x: Tensor) -> Tensor:
     contiguous along the batch and Inductor vectorises the loop over B (a row-major ``(B, 2)`` load
     is strided and makes the whole fused loop scalar: 7x slower in float64 on AVX-512).
     """
-    return x.t().contiguous().t() if x.dim() == 2 else x
+    if x.dim() != 2 or min(x.shape) == 1:  # one row or one column: nothing to vectorise, and its strides
+        return x  # are left as eager makes them (re-laying them out makes dynamo's stride guards flip)
+    return x.t().contiguous().t()
 
 
 def _columns_state(controller: Controller) -> None:
