@@ -15,7 +15,7 @@ import torch
 from conftest import compose_cfg
 from hydra.utils import instantiate
 
-from sdsnet.models.base import LearnedInverse
+from sdsnet.models.base import Journal, LearnedInverse
 from sdsnet.models.cmac import CMACInverse
 from sdsnet.models.llm import LLMInverse
 from sdsnet.models.mlp import MLPInverse
@@ -272,8 +272,10 @@ def test_far_outside_is_finite_and_uncovered(name, input):
 
 
 # ------------------------------------------------------------------------------ (f) update guard
+@pytest.mark.parametrize("read_back", [True, False], ids=["cpu-read", "where"])
 @pytest.mark.parametrize(("name", "input"), ALL, ids=ALL_IDS)
-def test_update_guard_filters_and_rejects(name, input):
+def test_update_guard_filters_and_rejects(name, input, read_back, monkeypatch):
+    monkeypatch.setattr(Journal, "read_back_on_cpu", read_back)  # False: the GPU's way (no host read)
     net = make(name, input)
     train(net, 2)
     q, qdot, u = sample(torch.Generator().manual_seed(10), 16)

@@ -352,7 +352,7 @@ def test_neural_gas_is_the_sample_by_sample_result(done):
     want, pairs, want_best = _reference_neural_gas(w0, x[ks], eps[ks], lam[ks])
     w = w0.clone()
     best, winner, runner_up = gdl.neural_gas(w, x, valid, eps, lam)
-    assert gdl.winner_only(w0, x, valid, eps, lam) == (done >= 1900)
+    assert gdl.winner_only(w0, x, valid, eps, lam) == (done >= 1900)  # (the coordinates are >= 0.1)
     assert torch.equal(w, want)
     assert torch.equal(winner[ks], pairs[:, 0]) and torch.equal(runner_up[ks], pairs[:, 1])
     assert torch.equal(best[ks], want_best)
@@ -364,6 +364,31 @@ def test_neural_gas_is_the_sample_by_sample_result(done):
             order = torch.sort((diff * diff).sum(-1), stable=True).indices
             looped += gk[torch.argsort(order)][:, None] * diff
         assert torch.equal(looped, w)
+
+
+def test_neural_gas_near_zero_coordinates_fall_back_to_the_loop(monkeypatch):
+    """Annealed, with prototypes on both sides of 0: the batched rounds hold while every coordinate a
+    prototype takes stays clear of 0; a winner pulled next to 0 (where a rank-1 update would not round
+    away) sends the batch through the loop instead, with the loop's numbers either way."""
+    schedule = gdl.NeuralGasSchedule.checked((0.5, 0.005), (10.0, 0.01), (20.0, 200.0), 100)
+    gen = torch.Generator().manual_seed(2)
+    w0 = torch.rand(20, 2, generator=gen, dtype=F64) - 0.5
+    x = torch.rand(200, 2, generator=gen, dtype=F64) - 0.5
+    valid = torch.ones(200, dtype=torch.bool)
+    eps, lam, _ = schedule.at(1000, valid)
+    w0[3, 0] = 1e-20  # clear of the bound (~3e-28), but the first sample drags it to ~1e-30
+    x[0] = w0[3]
+    x[0, 0] = (1e-30 - w0[3, 0] * (1 - float(eps[0]))) / float(eps[0])
+    took = []
+    rounds, loop_weights = gdl.winner_take_all, gdl.rank_weights
+    monkeypatch.setattr(gdl, "winner_take_all", lambda *a: took.append("rounds") or rounds(*a))
+    monkeypatch.setattr(gdl, "rank_weights", lambda *a: took.append("loop") or loop_weights(*a))
+    for case in ("near zero", "clear"):
+        w = w0.clone()
+        gdl.neural_gas(w, x, valid, eps, lam)
+        assert torch.equal(w, _reference_neural_gas(w0, x, eps, lam)[0]), case
+        x[0] = w0[0] + 0.01
+    assert took == ["rounds", "loop", "rounds"]  # the first batch fell back to the loop
 
 
 def test_an_update_keeps_only_what_it_changes(monkeypatch):
@@ -468,7 +493,9 @@ def test_batch_independence_finite_far_outside_and_coverage():
         assert u.shape == (2, 2) and bool(torch.isfinite(u).all())
 
 
-def test_update_guard_filters_and_restores():
+@pytest.mark.parametrize("read_back", [True, False], ids=["cpu-read", "where"])
+def test_update_guard_filters_and_restores(read_back, monkeypatch):
+    monkeypatch.setattr(base.Journal, "read_back_on_cpu", read_back)  # False: the GPU's way (no host read)
     net, _ = _trained("neural_gas")
     before = {k: v.clone() for k, v in net.state_dict().items()}
     nan = torch.full((4, 2), float("nan"), dtype=F64)

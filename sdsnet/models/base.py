@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import inspect
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 
@@ -102,14 +103,18 @@ def _takes_mask(cls: type) -> bool:
 
 
 class Journal:
-    """What one guarded ``learn`` step changed, to undo it without a host read (``LearnedInverse.update``).
+    """What one guarded ``learn`` step changed, to undo it (``LearnedInverse.update_tensors``).
 
     ``keep(tensor, rows)`` records the tensor (or only ``rows`` of dim 0) before it changes in place;
     ``finite()`` says whether every recorded floating-point tensor is still finite there (0-dim bool);
-    ``settle(kept)`` puts the recorded values back unless ``kept`` (``torch.where``, in reverse
-    order so the oldest record wins), then runs the ``undos``. ``condition`` (0-dim bool or ``None``)
-    is an extra requirement for the changes to stand (see ``LearnedInverse.journal_keep_if``).
+    ``settle(kept)`` puts the recorded values back unless ``kept``, in reverse order (the oldest record
+    wins), then runs the ``undos``. On a GPU that is ``torch.where`` on every record (no host read);
+    on the CPU, where reading a tensor costs nothing, ``kept`` is read and only a rejected step is
+    put back. ``condition`` (0-dim bool or ``None``) is an extra requirement for the changes to stand
+    (see ``LearnedInverse.journal_keep_if``).
     """
+
+    read_back_on_cpu = True  # False: torch.where on the CPU too (as on a GPU; for tests)
 
     def __init__(self) -> None:
         self.records: list[tuple[Tensor, Tensor | None, Tensor]] = []
@@ -123,24 +128,36 @@ class Journal:
         self.records.append((tensor, rows, saved))
 
     def finite(self) -> Tensor:
-        checks = [
-            torch.isfinite(t if rows is None else t.index_select(0, rows)).all()
+        values = [
+            t if rows is None else t.index_select(0, rows)
             for t, rows, _ in self.records
-            if t.is_floating_point()
+            if t.is_floating_point() and t.numel() and (rows is None or rows.numel())
         ]
-        if not checks:
+        if not values:
             return torch.ones((), dtype=torch.bool)
-        device = checks[0].device
-        return torch.stack([c.to(device) for c in checks]).all()
+        if len({(v.dtype, v.device) for v in values}) == 1:  # one call: the largest |value| of each (NaN stays NaN)
+            return torch.stack(torch._foreach_norm(values, math.inf)).isfinite().all()
+        device = values[0].device
+        return torch.stack([torch.isfinite(v).all().to(device) for v in values]).all()
 
     def settle(self, kept: Tensor) -> None:
-        with torch.no_grad():
-            for t, rows, saved in reversed(self.records):
-                flag = kept.to(t.device)
-                if rows is None:
-                    t.copy_(torch.where(flag, t, saved))
-                else:
-                    t.index_copy_(0, rows, torch.where(flag, t.index_select(0, rows), saved))
+        on_cpu = (
+            self.read_back_on_cpu
+            and kept.device.type == "cpu"
+            and all(t.device.type == "cpu" for t, _, _ in self.records)
+        )
+        if not (on_cpu and bool(kept)):
+            with torch.no_grad():
+                for t, rows, saved in reversed(self.records):
+                    if on_cpu:  # a rejected step: put back
+                        restored = saved
+                    else:
+                        flag = kept.to(t.device)
+                        restored = torch.where(flag, t if rows is None else t.index_select(0, rows), saved)
+                    if rows is None:
+                        t.copy_(restored)
+                    else:
+                        t.index_copy_(0, rows, restored)
         for undo in self.undos:
             undo(kept)
 

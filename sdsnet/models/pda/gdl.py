@@ -7,7 +7,7 @@ learning (``graph``). Prototypes are in region-normalised coordinates. All of it
 prototypes' device.
 
 Neural gas moves every node by ``ε exp(−rank/λ)`` towards each sample. Once λ is annealed so far that
-``ε e^{−1/λ}`` cannot change any prototype at double precision (``winner_only``), only the winner
+``ε e^{−1/λ}`` cannot change any prototype at double precision (``rank_one_bound``), only the winner
 moves, and a batch runs as online k-means in a few vectorised rounds instead of one sample at a time
 (``winner_take_all``: the numbers of the sample-by-sample loop, bit for bit).
 """
@@ -133,20 +133,24 @@ def rank_weights(eps: Tensor, lam: Tensor, count: int) -> Tensor:
     return eps[:, None] * torch.exp(torch.clamp(ranks[None, :] * (-1.0 / lam[:, None]), min=-700.0))
 
 
-def winner_only(prototypes: Tensor, x: Tensor, valid: Tensor, eps: Tensor, lam: Tensor) -> bool:
-    """Whether no node but the winner can move in this batch (one host read).
+def rank_one_bound(x: Tensor, valid: Tensor, eps: Tensor, lam: Tensor) -> Tensor:
+    """``g₁ · COORD_BOUND · 2⁵⁶`` with ``g₁ = max_k ε_k e^{−1/λ_k}`` over the samples of ``valid``: a
+    prototype coordinate above this in magnitude is left exactly as it is by any rank ≥ 1 update.
 
-    A node of rank ≥ 1 moves by at most ``g₁ = max_k ε_k e^{−1/λ_k}`` × ``COORD_BOUND`` per coordinate,
-    which rounds away (``w + δ == w``) while ``|δ| < 2⁻⁵⁴ |w|``. With every coordinate of the prototypes
-    and of the batch's samples positive and at least ``low``, every prototype stays at least ``low``
-    during the batch (it moves to convex combinations), so ``g₁ · COORD_BOUND · 2⁵⁶ < low`` (a factor 4
-    of margin) makes the other nodes' updates exact no-ops.
-    """
+    Such an update moves a coordinate by ``|δ| ≤ g₁ · COORD_BOUND``, which rounds away (``w + δ == w``)
+    while ``|δ| < 2⁻⁵⁴ |w|``; the bound keeps a factor 4 of margin. 0-dim tensor."""
+    zero = torch.zeros((), dtype=eps.dtype, device=eps.device)
+    g1 = torch.where(valid, eps * torch.exp(torch.clamp(-1.0 / lam, min=-700.0)), zero)
+    return g1.max() * (COORD_BOUND * 2.0**56) if x.shape[0] else zero
+
+
+def winner_only(prototypes: Tensor, x: Tensor, valid: Tensor, eps: Tensor, lam: Tensor) -> bool:
+    """Whether only the winners can move in this batch, as far as the prototypes at its start tell
+    (one host read): every coordinate above ``rank_one_bound``. ``neural_gas`` checks again, after the
+    batch, the values the winners took on the way."""
     if prototypes.shape[0] < 2 or x.shape[0] == 0:
         return False
-    g1 = torch.where(valid, eps * torch.exp(torch.clamp(-1.0 / lam, min=-700.0)), 0.0).max()
-    low = torch.minimum(prototypes.min(), torch.where(valid[:, None], x, math.inf).min())
-    return bool(g1 * (COORD_BOUND * 2.0**56) < low)
+    return bool(rank_one_bound(x, valid, eps, lam) < prototypes.abs().min())
 
 
 def neural_gas(w: Tensor, x: Tensor, valid: Tensor, eps: Tensor, lam: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -155,11 +159,20 @@ def neural_gas(w: Tensor, x: Tensor, valid: Tensor, eps: Tensor, lam: Tensor) ->
     Sample k moves every node by ``ε_k exp(−rank/λ_k)`` towards it (``eps``, ``lam``: ``(K,)``; ranks
     by distance, ties by index); samples where ``valid`` is false move nothing. Returns, per sample,
     the squared distance to its winner just before its update, the winner and the runner-up
-    (``(K,)`` each; for the edges, ``graph.connect_winners_batch``). Runs as ``winner_take_all`` when
-    ``winner_only`` holds, else as a loop over the samples.
+    (``(K,)`` each; for the edges, ``graph.connect_winners_batch``).
+
+    Runs as ``winner_take_all`` when only the winners can move: every coordinate any prototype holds
+    during the batch is above ``rank_one_bound`` (the start values, and the winners' values after
+    their updates — with only winners moving there are no others; checked before and after, one host
+    read each, and the loop runs instead if the second check fails). Else a loop over the samples.
     """
     if winner_only(w, x, valid, eps, lam):
-        return winner_take_all(w, x, valid, eps)
+        start = w.clone()
+        best, winner, runner_up, after = winner_take_all(w, x, valid, eps)
+        big = torch.full((), math.inf, dtype=w.dtype, device=w.device)
+        if bool(rank_one_bound(x, valid, eps, lam) < torch.where(valid[:, None], after.abs(), big).min()):
+            return best, winner, runner_up
+        w.copy_(start)
     big_n = w.shape[0]
     weights = (rank_weights(eps, lam, big_n) * valid[:, None].to(w.dtype)).unsqueeze(-1).unbind(0)
     h = torch.empty(big_n, 1, dtype=w.dtype, device=w.device)
@@ -178,38 +191,71 @@ def neural_gas(w: Tensor, x: Tensor, valid: Tensor, eps: Tensor, lam: Tensor) ->
     return torch.cat(best), s12[:, 0], s12[:, 1]
 
 
-def winner_take_all(w: Tensor, x: Tensor, valid: Tensor, eps: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+def winner_take_all(w: Tensor, x: Tensor, valid: Tensor, eps: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Online k-means, in place on ``w: (N, n)``: sample k in turn moves its winner by ``ε_k`` towards it.
 
-    The result of the sample-by-sample loop, in vectorised rounds: guess every sample's winner from
+    The result of the sample-by-sample loop, in vectorised passes: guess every sample's winner from
     the prototypes at the start of the batch; replay each node's own updates in order (``_replay``:
-    as many rounds as the busiest node has samples); recompute every sample's distances to the
-    prototypes as they were just before it (``_distances_in_time``); repeat with the new winners
-    until they stop changing. After a pass, the first sample whose winner was wrong is right (all
-    before it are), so this ends, at the sequential result: each sample then sees exactly the
-    prototypes the loop gives it. Returns what ``neural_gas`` does.
+    as many rounds as the busiest node has samples); recompute every sample's winner from the
+    prototypes as they were just before it; repeat until the winners stop changing. After a pass,
+    the first sample whose winner was wrong is right (all before it are), so this ends, at the
+    sequential result: each sample then sees exactly the prototypes the loop gives it.
+
+    A sample's winner and runner-up are its two nearest nodes at the start of the batch for sure when
+    every other node, even moved towards it by the farthest that node gets in the batch, stays
+    farther than both: then only those two distances are computed exactly; for the other samples,
+    all of them. Returns what ``neural_gas`` does, and each sample's winner just after its update ``(K, n)``.
     """
     start = w.clone()
-    step = torch.where(valid, eps, torch.zeros_like(eps))  # ignored samples move nothing (w + 0 = w)
-    d = squared_distances(x, start)
-    winner = d.argmin(-1)
-    final = start
-    for _ in range(x.shape[0] + 1):
-        after, final = _replay(start, x, step, winner)
-        d = _distances_in_time(x, start, after, winner)
-        new = d.argmin(-1)
+    count, big_n = x.shape[0], w.shape[0]
+    step = torch.where(valid, eps, torch.zeros_like(eps)).unsqueeze(-1)  # ignored samples move nothing
+    d0 = squared_distances(x, start)
+    root0 = d0.sqrt()
+    pair = _nearest(d0, 2)  # (K, 2): the two nearest nodes at the start, ties by index
+    winner = pair[:, 0]
+    rows = torch.arange(count, device=x.device)
+    nodes = torch.arange(big_n, device=x.device)
+    for _ in range(count + 1):
+        after, final, keys, order = _replay(start, x, step, winner)
+        moved = (after - start[winner]).pow(2).sum(-1).sqrt()
+        reach = torch.zeros(big_n, dtype=x.dtype, device=x.device).scatter_reduce(0, winner, moved, "amax")
+        d_pair = _distances_at(x, start, after, keys, order, pair, rows)
+        # every other node stays farther than both of the pair: they are winner and runner-up
+        others = (root0 - reach).scatter(1, pair, math.inf).amin(-1)
+        sure = others > d_pair.amax(-1).sqrt() * (1.0 + 1e-9)
+        second = (d_pair[:, 1] < d_pair[:, 0]) | ((d_pair[:, 1] == d_pair[:, 0]) & (pair[:, 1] < pair[:, 0]))
+        new = torch.where(second, pair[:, 1], pair[:, 0])
+        unsure = (~sure & valid).nonzero().squeeze(-1)  # one host read a pass (its size)
+        if unsure.numel():
+            d_all = _distances_at(x[unsure], start, after, keys, order, nodes.expand(unsure.numel(), -1), unsure)
+            new = new.index_copy(0, unsure, d_all.argmin(-1))
         if torch.equal(torch.where(valid, new, 0), torch.where(valid, winner, 0)):  # one host read a pass
             break
         winner = new
     w.copy_(final)
-    best = d.gather(1, winner[:, None]).squeeze(1)
-    runner_up = d.scatter(1, winner[:, None], math.inf).argmin(-1)
-    return best, winner, runner_up
+    best = torch.where(second, d_pair[:, 1], d_pair[:, 0])
+    runner_up = torch.where(second, pair[:, 0], pair[:, 1])
+    if unsure.numel():
+        best = best.index_copy(0, unsure, d_all.gather(1, winner[unsure, None]).squeeze(1))
+        rest = d_all.scatter(1, winner[unsure, None], math.inf)
+        runner_up = runner_up.index_copy(0, unsure, rest.argmin(-1))
+    return best, winner, runner_up, after
 
 
-def _replay(start: Tensor, x: Tensor, step: Tensor, winner: Tensor) -> tuple[Tensor, Tensor]:
-    """Each sample's winner just after that sample's update ``(K, n)``, and the final prototypes
-    ``(N, n)``: node ``i`` takes its updates ``w ← w + ε_k (x_k − w)`` in the order of its samples."""
+def _nearest(d: Tensor, k: int) -> Tensor:
+    """The ``k`` smallest entries' indices of each row of ``d``, in order, ties by index: ``(K, k)``."""
+    out = []
+    for _ in range(k):
+        i = d.argmin(-1, keepdim=True)
+        out.append(i)
+        d = d.scatter(1, i, math.inf)
+    return torch.cat(out, dim=1)
+
+
+def _replay(start: Tensor, x: Tensor, step: Tensor, winner: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Node ``i`` takes its updates ``w ← w + ε_k (x_k − w)`` in the order of its samples. Returns each
+    sample's winner just after that sample's update ``(K, n)``, the final prototypes ``(N, n)``, and
+    ``keys = winner·K + k`` sorted, with the sample ``k`` of each ``(K,)`` (to look up a node's state)."""
     count = x.shape[0]
     order = torch.argsort(winner, stable=True)  # samples grouped by winner, in time order within a group
     grouped = winner[order]
@@ -218,39 +264,36 @@ def _replay(start: Tensor, x: Tensor, step: Tensor, winner: Tensor) -> tuple[Ten
     first[1:] = grouped[1:] != grouped[:-1]
     position = index - torch.where(first, index, 0).cummax(0).values  # 0 for a node's first sample, 1, ...
     by_round = order[torch.argsort(position, stable=True)]
+    sizes = torch.bincount(position).tolist()  # one host read; every node at most once a round
     cur = start.clone()
-    after = torch.empty_like(x)
-    offset = 0
-    for size in torch.bincount(position).tolist():  # one host read; every node at most once a round
-        ks = by_round[offset : offset + size]
-        offset += size
-        nodes = winner[ks]
+    moved_all = []
+    for nodes, xs, steps in zip(*(t[by_round].split(sizes) for t in (winner, x, step))):
         before = cur.index_select(0, nodes)
-        moved = before + step[ks, None] * (x.index_select(0, ks) - before)
+        moved = before + steps * (xs - before)
         cur.index_copy_(0, nodes, moved)
-        after.index_copy_(0, ks, moved)
-    return after, cur
+        moved_all.append(moved)
+    after = torch.empty_like(x).index_copy_(0, by_round, torch.cat(moved_all))
+    return after, cur, grouped * count + order, order
 
 
-def _distances_in_time(x: Tensor, start: Tensor, after: Tensor, winner: Tensor) -> Tensor:
-    """``‖x_k − w_i‖²`` with ``w_i`` the prototype as it is just before sample k (``winner[k']`` moved to
-    ``after[k']`` at every k' < k): ``(K, N)``, coordinates summed in order as in ``neural_gas``."""
-    count, big_n = x.shape[0], start.shape[0]
-    times = torch.arange(count, device=x.device)
-    hit = torch.full((count, big_n), -1, dtype=torch.long, device=x.device)
-    hit.scatter_(1, winner[:, None], times[:, None])
-    last = hit.cummax(0).values  # the last sample up to k that moved node i (-1: none)
-    last = torch.cat((torch.full_like(last[:1], -1), last[:-1]))  # ... before k
-    moved = last >= 0
-    last = last.clamp(min=0)
+def _distances_at(
+    x: Tensor, start: Tensor, after: Tensor, keys: Tensor, order: Tensor, nodes: Tensor, times: Tensor
+) -> Tensor:
+    """``‖x_r − w_c‖²`` for the samples ``x: (R, n)`` at ``times: (R,)`` and the nodes ``nodes: (R, C)``,
+    each node as it was just before that sample (``_replay``'s ``after``, ``keys``, ``order``): ``(R, C)``,
+    the coordinates summed as in ``neural_gas``."""
+    count = after.shape[0]
+    query = nodes * count + times[:, None]
+    pos = torch.searchsorted(keys, query) - 1  # the node's last sample before this one (if it is that node's)
+    safe = pos.clamp(min=0)
+    hit = (pos >= 0) & (keys[safe] // count == nodes)
+    state = torch.where(hit[..., None], after[order[safe]], start[nodes])  # (R, C, n)
     n = x.shape[1]
-    if n > 4:  # sum the coordinates the way neural_gas's (diff * diff).sum(-1) does
-        state = torch.where(moved[..., None], after[last], start[None])
+    if n > 4:
         return (x[:, None, :] - state).pow(2).sum(-1)
-    out = torch.zeros(count, big_n, dtype=x.dtype, device=x.device)
-    for j in range(n):  # one coordinate after another: the order of that sum for n <= 4
-        w_j = torch.where(moved, after[:, j][last], start[:, j][None, :])
-        out += (x[:, j, None] - w_j).square_()
+    out = (x[:, None, 0] - state[..., 0]).square_()
+    for j in range(1, n):  # one coordinate after another: the order of that sum for n <= 4
+        out += (x[:, None, j] - state[..., j]).square_()
     return out
 
 
