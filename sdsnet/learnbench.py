@@ -22,10 +22,16 @@ NETWORKS = ("rbf", "cmac", "llm", "mlp", "pda")
 
 
 def learning_throughput(
-    network: str, batch: int, seconds: float = 5.0, device: str = "cpu", dtype: torch.dtype = torch.float64
+    network: str,
+    batch: int,
+    seconds: float = 5.0,
+    device: str = "cpu",
+    dtype: torch.dtype = torch.float64,
+    compile: bool | str = "auto",
 ) -> dict:
     """Pairs per second the online loop learns with ``network`` (a ``conf/network`` name) on ``batch``
-    bioreactors under SDS control, simulation included; ``{"network", "batch", "pairs_per_s"}``."""
+    bioreactors under SDS control, simulation included; ``{"network", "batch", "pairs_per_s"}``.
+    ``compile`` is ``sim.compile`` (the simulation half of each interval compiled, paid in the warm-up)."""
     from sdsnet.run.config import compose_config
     from sdsnet.run.online import Learn
 
@@ -44,6 +50,7 @@ def learning_throughput(
             "experiment.train.progress=false",
             f"device={device}",
             f"dtype={dtype_name}",
+            f"sim.compile={str(compile).lower()}",
         ]
     )
     learner = Learn(cfg).learner

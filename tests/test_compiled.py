@@ -152,3 +152,22 @@ def test_cuda_compiled_equals_eager_and_cpu():
     _assert_same(runs["cuda", False], runs["cuda", True])
     cpu, cuda = runs["cpu", False].phase_end_error_pct, runs["cuda", True].phase_end_error_pct.cpu()
     torch.testing.assert_close(cuda, cpu, rtol=0, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_online_learning_compiled_equals_eager(tmp_path):
+    """The online loop's simulation half compiled (sim.compile=true) learns the same network: the same
+    pairs, and evaluation errors equal to rounding (the paths differ in the last bits of each step)."""
+    from sdsnet.run import train
+
+    metrics = {}
+    for choice in ("false", "true"):
+        overrides = ["experiment=learn", "network=rbf", "debug=smoke", f"sim.compile={choice}"]
+        cfg = compose_cfg(overrides, tmp_path / choice)
+        metrics[choice], _ = train(cfg, tmp_path / choice)
+    eager, fast = metrics["false"], metrics["true"]
+    assert fast["learning"]["control_steps"] == eager["learning"]["control_steps"]
+    for name, run in eager["runs"].items():
+        a = torch.tensor(run["phase_end_error_pct"], dtype=torch.float64)
+        b = torch.tensor(fast["runs"][name]["phase_end_error_pct"], dtype=torch.float64)
+        torch.testing.assert_close(b, a, rtol=0, atol=1e-6)

@@ -4,6 +4,7 @@ control → step the plant → learn). ``sdsnet.run.online.Learn`` runs it as an
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from dataclasses import dataclass, field
@@ -22,6 +23,9 @@ from sdsnet.models.base import LearnedInverse
 from sdsnet.plants.base import ControlAffinePlant
 from sdsnet.run.builders import build_controller
 from sdsnet.run.context import stream_generator
+from sdsnet.sim.compiled import compile_context, compiled, use_compiled
+from sdsnet.sim.rollout import columns, columns_state
+from sdsnet.sim.step import learning_interval
 
 PAIR_STATES = ("start", "midpoint", "end")
 
@@ -190,6 +194,10 @@ class OnlineLearner:
         self.like = torch.empty(0, dtype=nominal.dtype, device=nominal.device)
         self.episode, self.control_steps, self.wall_s = 0, 0, 0.0
         self.history: dict[str, list[float]] = {}
+        # sim.compile: the simulation half of each control interval as one compiled kernel (auto: where
+        # the run is long enough to pay for the compile; the main job stays eager)
+        intervals = s.episodes * self.steps
+        self.compiled = use_compiled(cfg.sim.get("compile", "auto"), self.controller, s.batch, intervals, self.n_sub)
 
     def state(self) -> dict:
         """Counters, generator state and learning curves (tensors and primitives only)."""
@@ -225,6 +233,13 @@ class OnlineLearner:
             held = held.reshape(self.steps, s.batch, -1)
             held = held[(torch.arange(self.steps) // s.babble_hold_steps) * s.babble_hold_steps]
         controller.reset(q)
+        fast, layout = (compiled(learning_interval), columns) if self.compiled else (learning_interval, None)
+        if self.compiled:  # every (B, k) tensor the kernel reads, column-major (see sdsnet.sim.rollout.columns)
+            q, q_star = columns(q), columns(q_star)
+            noise = noise.transpose(1, 2).contiguous().transpose(1, 2)
+            if babbling:
+                held = held.transpose(1, 2).contiguous().transpose(1, 2)
+            columns_state(controller)
         active = torch.ones(s.batch, dtype=torch.bool, device=plant.device)
         sq_err = torch.zeros(s.batch, plant.n, dtype=plant.dtype, device=plant.device)
         samples = torch.zeros(s.batch, dtype=plant.dtype, device=plant.device)  # per element, until it diverged
@@ -232,14 +247,15 @@ class OnlineLearner:
         stats = _EpisodeStats()
         pairs = torch.zeros((), dtype=torch.long, device=plant.device)
         for k in range(self.steps):
-            with torch.no_grad():
-                u = held[k] if babbling else controller.act(q, q_star, active=active)
-                u = plant.clip(u + s.exploration_noise * noise[k])
-                u = torch.where(active.unsqueeze(-1), u, torch.zeros_like(u))
-                q_next = plant.advance(q, u, self.dt, self.n_sub, self.integrator)
-                ok = active & plant.in_domain(q_next) & torch.isfinite(u).all(-1)
-                response = (q_next - q) / self.control_dt  # the measured response over the interval
+            with torch.no_grad(), compile_context() if self.compiled else contextlib.nullcontext():
+                step = fast if k > 0 or babbling else learning_interval  # SDS's first act: not compiled
+                u, q_next, ok, response = step(
+                    plant, controller, q, q_star, active, held[k] if babbling else None, noise[k],
+                    s.exploration_noise, self.dt, self.n_sub, self.integrator, self.control_dt, layout,
+                )  # fmt: skip
                 at = q if s.pair_state == "start" else q_next if s.pair_state == "end" else 0.5 * (q + q_next)
+                if self.compiled:  # the pair as the network's update expects it: row-major
+                    at, response, u = at.contiguous(), response.contiguous(), u.contiguous()
             # the pair: (state, response) -> the effective action u = p(q, v) + w, for the elements still running
             stats.add(network.update_tensors(at, response, u, mask=ok), learnt=ok.any())
             pairs += ok.sum()

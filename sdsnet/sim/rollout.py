@@ -160,7 +160,7 @@ def columns(x: Tensor) -> Tensor:
     return x.t().contiguous().t()
 
 
-def _columns_state(controller: Controller) -> None:
+def columns_state(controller: Controller) -> None:
     """The controller's state tensors (through its ``state_dict`` contract) laid out by ``columns``."""
     controller.load_state_dict({key: columns(value) for key, value in controller.state_dict().items()})
 
@@ -232,7 +232,7 @@ def rollout(
     layout = columns if use_compile else None
     if use_compile:
         q, u_prev, sq_sum = columns(q), columns(u_prev), columns(sq_sum)
-        _columns_state(controller)
+        columns_state(controller)
     start = time.perf_counter()
     k = 0
     with compile_context() if use_compile else contextlib.nullcontext():
