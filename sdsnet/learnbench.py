@@ -1,14 +1,17 @@
 """Benchmark: pairs learnt per second by the online loop (SPEC §2.6), SDS-controlled, simulation included.
 
     python -m sdsnet.learnbench [--networks rbf cmac llm mlp pda] [--batch 64 1024] [--seconds 5] [--device cpu]
-                                [--threads N] [--out learning.json]
+                                [--threads N] [--compile auto|true|false] [--out learning.json]
 
 Workload: the main job's setting (``experiment=learn_bioreactor network=<name>``, composed from the
 shipped configs, so it is the real loop: measure → SDS control → step the plant → learn), with
 ``experiment.train.batch`` plants learning in parallel. The babbling episodes and one SDS episode
 are a warm-up; then whole SDS episodes run until ``seconds`` have passed. The rate is the number of
-pairs the network was given (``OnlineLearner.control_steps``) over the loop's own time
-(``OnlineLearner.wall_s``: the per-episode probe and logging are left out).
+pairs the network was given (``OnlineLearner.control_steps``: those of the plants still running)
+over the loop's own time (``OnlineLearner.wall_s``: the per-episode probe and logging are left
+out); ``active_fraction`` is the share of the batch's rows that were such pairs (a plant that left
+the domain is frozen and still costs its row, so ``pairs_per_s / active_fraction`` is the rate of
+rows the loop handles).
 """
 
 from __future__ import annotations
@@ -30,7 +33,8 @@ def learning_throughput(
     compile: bool | str = "auto",
 ) -> dict:
     """Pairs per second the online loop learns with ``network`` (a ``conf/network`` name) on ``batch``
-    bioreactors under SDS control, simulation included; ``{"network", "batch", "pairs_per_s"}``.
+    bioreactors under SDS control, simulation included: ``{"network", "batch", "pairs_per_s",
+    "active_fraction"}``.
     ``compile`` is ``sim.compile`` (the simulation half of each interval compiled, paid in the warm-up)."""
     from sdsnet.run.config import compose_config
     from sdsnet.run.online import Learn
@@ -56,11 +60,13 @@ def learning_throughput(
     learner = Learn(cfg).learner
     for _ in range(learner.s.babble_episodes + 1):  # warm-up: babbling, then one SDS episode
         learner.run_episode()
-    pairs0, wall0 = learner.control_steps, learner.wall_s
+    pairs0, wall0, episodes = learner.control_steps, learner.wall_s, 0
     while learner.wall_s - wall0 < seconds:
         learner.run_episode()
+        episodes += 1
     pairs, wall = learner.control_steps - pairs0, learner.wall_s - wall0
-    return {"network": network, "batch": batch, "pairs_per_s": pairs / wall}
+    active = pairs / (episodes * learner.steps * batch)
+    return {"network": network, "batch": batch, "pairs_per_s": pairs / wall, "active_fraction": active}
 
 
 def main() -> None:
@@ -71,6 +77,7 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--dtype", default="float64", choices=["float64", "float32"])
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
+    parser.add_argument("--compile", default="auto", choices=["auto", "true", "false"], help="sim.compile")
     parser.add_argument("--out", default=None, help="also write the results as JSON here")
     args = parser.parse_args()
     if args.threads is not None:
@@ -79,9 +86,11 @@ def main() -> None:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {args.device}, {args.dtype}")
     for name in args.networks:
         for batch in args.batch:
-            r = learning_throughput(name, batch, args.seconds, args.device, getattr(torch, args.dtype))
+            dtype = getattr(torch, args.dtype)
+            r = learning_throughput(name, batch, args.seconds, args.device, dtype, compile=args.compile)
             results.append(r)
-            print(f"{name:<5} batch {batch:>6}: {r['pairs_per_s']:.3g} pairs/s", flush=True)
+            share = f"{r['active_fraction']:.0%} of the rows"
+            print(f"{name:<5} batch {batch:>6}: {r['pairs_per_s']:.3g} pairs/s ({share})", flush=True)
     if args.out:
         with open(args.out, "w") as f:
             json.dump({"learning": results}, f, indent=2)
