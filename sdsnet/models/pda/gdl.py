@@ -176,19 +176,19 @@ def neural_gas(w: Tensor, x: Tensor, valid: Tensor, eps: Tensor, lam: Tensor) ->
     big_n = w.shape[0]
     weights = (rank_weights(eps, lam, big_n) * valid[:, None].to(w.dtype)).unsqueeze(-1).unbind(0)
     h = torch.empty(big_n, 1, dtype=w.dtype, device=w.device)
-    best, pairs = [], []
+    best, ranked = [], []
     for xk, gk in zip(x.unbind(0), weights):
         diff = xk - w
-        d, order = torch.sort((diff * diff).sum(-1), stable=True)
+        d, order = torch.sort(torch.linalg.vecdot(diff, diff), stable=True)  # = (diff * diff).sum(-1)
         h.index_copy_(0, order, gk)  # node order[r] has rank r
         w.add_(h * diff)
-        best.append(d[:1])
-        pairs.append(order[:2])
-    if not pairs:
+        best.append(d)
+        ranked.append(order)
+    if not ranked:
         empty = torch.zeros(0, dtype=torch.long, device=w.device)
         return x.new_zeros(0), empty, empty
-    s12 = torch.stack(pairs)
-    return torch.cat(best), s12[:, 0], s12[:, 1]
+    ranked = torch.stack(ranked)
+    return torch.stack(best)[:, 0], ranked[:, 0], ranked[:, 1]
 
 
 def winner_take_all(w: Tensor, x: Tensor, valid: Tensor, eps: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
