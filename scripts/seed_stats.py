@@ -5,27 +5,16 @@
 For each case: the worst |phase-end error| of each state over the phases (%, ``runs.<case>``),
 and the online-learning figures (``learning.network_error_rel``, ``learning.sp_lambda_min``);
 the CI is Student's t over the runs (``n − 1`` degrees of freedom). A diverged run counts as
-diverged, not as a number.
+diverged, not as a number. ``scripts/aggregate.py`` does the same for every number of the runs.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
-import statistics
 from pathlib import Path
 
-T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228}
-
-
-def mean_ci(values: list[float]) -> str:
-    """``mean ± half-width`` of the 95 % t interval (``±nan`` for a single value)."""
-    m = statistics.fmean(values)
-    if len(values) < 2:
-        return f"{m:.4g} ± nan"
-    t = T95.get(len(values) - 1, 1.96)
-    return f"{m:.4g} ± {t * statistics.stdev(values) / math.sqrt(len(values)):.2g}"
+from sdsnet.aggregate import mean_ci
 
 
 def main() -> None:

@@ -1,4 +1,5 @@
-"""Console entry points (``sdsnet-train``, ``sdsnet-evaluate``, ``sdsnet-analyze``, ``sdsnet-bench``).
+"""Console entry points (``sdsnet-train``, ``sdsnet-evaluate``, ``sdsnet-analyze``, ``sdsnet-bench``,
+``sdsnet-aggregate``).
 
 Each is a thin Hydra application over the configs shipped in the package (``pkg://sdsnet.conf``);
 the work is done by the plain functions of ``sdsnet.run``, which tests call without a subprocess.
@@ -76,5 +77,12 @@ analyze = _entry("analyze", "analyze")
 def bench() -> None:
     """``sdsnet-bench``: the rollout benchmark (``scripts/bench.py``'s options)."""
     from sdsnet.bench import main
+
+    main()
+
+
+def aggregate() -> None:
+    """``sdsnet-aggregate DIR``: mean ± 95 % CI over the runs of a folder (``scripts/aggregate.py``)."""
+    from sdsnet.aggregate import main
 
     main()

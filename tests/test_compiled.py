@@ -45,6 +45,7 @@ def _assert_same(eager, fast) -> None:  # noqa: ANN001
         a, b = getattr(eager, name), getattr(fast, name)
         torch.testing.assert_close(b, a, rtol=0, atol=PCT_TOL, equal_nan=True, msg=name)
     torch.testing.assert_close(fast.settle_time_s, eager.settle_time_s, rtol=0, atol=1e-12, equal_nan=True)
+    torch.testing.assert_close(fast.control_tv, eager.control_tv, rtol=1e-8, atol=1e-12, equal_nan=True)
     # the recorded trajectories of the episodes that stayed bounded (a diverging one amplifies the
     # last-bit differences on its way out: there only the instant it left is compared, above)
     kept = ~eager.diverged
@@ -81,6 +82,23 @@ def test_compiled_equals_eager_everywhere(overrides):
     _assert_same(eager, fast)
     if "experiment=gain_limit" in overrides:
         assert bool(eager.diverged.any()) and not bool(eager.diverged.all())
+
+
+def test_control_tv_is_the_recorded_controls_total_variation():
+    """``control_tv`` against its definition on the recorded controls: ``Σ |u_k − u_{k−1}|`` over the
+    control instants of the last ``tv_window_s`` of each phase (40 instants of 0.5 s for 20 s)."""
+    cfg = compose_cfg(["experiment=fig3"])
+    eager, fast = _both_ways("experiment=fig3")
+    n_phases = eager.phase_end_error_pct.shape[0]
+    per_phase = eager.u.shape[0] // n_phases
+    window = round(20.0 / float(cfg.sim.control_dt))
+    assert window == 40 < per_phase
+    for p in range(n_phases):
+        seg = eager.u[(p + 1) * per_phase - window : (p + 1) * per_phase]  # (window, B, m)
+        expected = seg.diff(dim=0).abs().sum(0)
+        torch.testing.assert_close(eager.control_tv[p], expected, rtol=1e-12, atol=1e-15)
+        torch.testing.assert_close(fast.control_tv[p], expected, rtol=1e-8, atol=1e-12)
+    assert float(eager.control_tv.max()) > 0.0  # SDS is still adjusting u late in the first phase
 
 
 def _fig3_loop(batch: int, controller_cls=SDSController, **kwargs):  # noqa: ANN001, ANN202

@@ -197,9 +197,9 @@ def test_run_directory_tensorboard_hparams_and_figures(tmp_path):
     scalars = set(tags["scalars"])
     assert "eval/error_pct/learned_feedback/c1" in scalars  # the evaluation, per control step
     assert "eval/control/learned_feedback/u" in scalars
-    # every statistic the PDA map's learn() returns, and no NaN loss (it has none)
+    # every statistic the PDA map's learn() returns, and no NaN anywhere
     assert {"learn/quantisation_error", "learn/edges", "learn/associated", "learn/network_error_rel"} <= scalars
-    assert "learn/loss" not in scalars
+    assert "learn/loss" in scalars  # the map's squared action error before each step, like every network's
     assert not any(math.isnan(e.value) for t in scalars for e in acc.Scalars(t))
     assert "figures/network" in tags["images"] and "figures/tracking" in tags["images"]
     assert len(acc.Images("figures/network")) >= 2  # one per evaluation: the map growing

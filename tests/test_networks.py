@@ -1,4 +1,4 @@
-"""Learned inverse-dynamics networks (RBF, CMAC, LLM, MLP): one contract over a registry.
+"""Learned inverse-dynamics networks (RBF, CMAC, LLM, MLP, the PDA map): one contract over a registry.
 
 The oracle is the bioreactor's exact inverse ``Bioreactor().inverse(q, q̇)`` on its operating
 region c1 ∈ [0.05, 0.35], c2 ∈ [0.55, 0.95] with q̇ uniform in ±0.05 (``qdot_scale=0.05``).
@@ -19,6 +19,7 @@ from sdsnet.models.base import Journal, LearnedInverse
 from sdsnet.models.cmac import CMACInverse
 from sdsnet.models.llm import LLMInverse
 from sdsnet.models.mlp import MLPInverse
+from sdsnet.models.pda import PDAMap
 from sdsnet.models.rbf import RBFInverse
 from sdsnet.plants import Bioreactor
 
@@ -49,6 +50,11 @@ NETWORKS: dict[str, tuple[type[LearnedInverse], dict[str, dict]]] = {
             "generic": {"optimizer": functools.partial(torch.optim.Adam, lr=1e-2)},
         },
     ),
+    # the PDA map's read-out is affine in q̇ (no generic input); the main job's smooth read-out
+    "pda": (
+        PDAMap,
+        {"affine": {"units": 49, "anneal_steps": 20000, "fit": "correlation", "readout": "smooth", "local_q": True}},
+    ),
 }
 # the other structural options, for the contract tests (not the fit)
 VARIANTS: dict[str, tuple[type[LearnedInverse], dict]] = {
@@ -68,12 +74,15 @@ VARIANTS: dict[str, tuple[type[LearnedInverse], dict]] = {
             "steps_per_update": 2,
         },
     ),
+    "pda_nearest": (PDAMap, {"units": 30, "fit": "connections", "readout": "nearest", "blend": 1}),
+    "pda_gng": (PDAMap, {"units": 30, "gdl": "gng", "fit": "correlation", "readout": "smooth", "local_q": True}),
 }
 
 # (name, input) -> (learn calls of batch 256, relative RMS error the trained net must stay below).
 # Measured (seeded, float64; relative RMS error before learning: 1.0 for the zero-initialised local
 # models, 0.96 / 1.02 for the MLP): rbf 0.0034 / 0.0105, cmac 0.0074 / 0.027, llm 0.012 / 0.016,
-# mlp 0.017 / 0.018 (affine / generic); the bounds leave a factor of 2.2-3.
+# mlp 0.017 / 0.018 (affine / generic), the PDA map (49 nodes, smooth read-out, local_q) 0.021; the
+# bounds leave a factor of 2.2-3.
 FIT = {
     ("rbf", "affine"): (300, 0.01),
     ("rbf", "generic"): (150, 0.025),
@@ -83,11 +92,17 @@ FIT = {
     ("llm", "generic"): (150, 0.035),
     ("mlp", "affine"): (400, 0.04),
     ("mlp", "generic"): (400, 0.045),
+    ("pda", "affine"): (150, 0.05),
 }
 
-CASES = [(name, inp) for name in NETWORKS for inp in ("affine", "generic")]
+
+def inputs(cls: type[LearnedInverse]) -> tuple[str, ...]:
+    return ("affine",) if cls is PDAMap else ("affine", "generic")
+
+
+CASES = [(name, inp) for name, (cls, _) in NETWORKS.items() for inp in inputs(cls)]
 CASE_IDS = [f"{name}-{inp}" for name, inp in CASES]
-ALL = CASES + [(name, "affine") for name in VARIANTS] + [(name, "generic") for name in VARIANTS]
+ALL = CASES + [(name, inp) for name, (cls, _) in VARIANTS.items() for inp in inputs(cls)]
 ALL_IDS = [f"{name}-{inp}" for name, inp in ALL]
 
 

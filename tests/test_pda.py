@@ -245,6 +245,98 @@ def test_local_affine_readout_recovers_affine_inverse_with_drift():
     assert bool(((cov > 0) & (cov <= 1)).all())
 
 
+# ------------------------------------------------------------------ read-outs on the bioreactor
+BIO_LOW, BIO_HIGH, BIO_QDOT = [0.05, 0.55], [0.35, 0.95], 0.05
+
+
+def _bioreactor_pairs(gen: torch.Generator, batch: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``q`` uniform over the bioreactor's operating region, ``q̇`` uniform in ±0.05, ``u`` its exact inverse."""
+    from sdsnet.plants import Bioreactor
+
+    low, high = torch.tensor(BIO_LOW, dtype=F64), torch.tensor(BIO_HIGH, dtype=F64)
+    q = low + (high - low) * torch.rand(batch, 2, generator=gen, dtype=F64)
+    qdot = BIO_QDOT * (2.0 * torch.rand(batch, 2, generator=gen, dtype=F64) - 1.0)
+    return q, qdot, Bioreactor().inverse(q, qdot)
+
+
+@pytest.fixture(scope="module")
+def bioreactor_maps() -> dict[str, PDAMap]:
+    """One 64-node map per local model, learnt from 150 × 256 pairs of the exact inverse (seeded)."""
+    maps = {}
+    for local_q in (False, True):
+        net = PDAMap(2, 2, BIO_LOW, BIO_HIGH, units=64, anneal_steps=20000, fit="correlation", local_q=local_q)
+        gen = torch.Generator().manual_seed(1)
+        for _ in range(150):
+            net.update(*_bioreactor_pairs(gen, 256))
+        maps["local_q" if local_q else "affine_in_qdot"] = net
+    return maps
+
+
+def _relative_error(net: PDAMap) -> float:
+    q, qdot, u = _bioreactor_pairs(torch.Generator().manual_seed(123), 4096)
+    return float((net(q, qdot) - u).pow(2).mean().sqrt() / u.pow(2).mean().sqrt())
+
+
+# (local model, read-out, blend) -> the relative RMS error bound against the exact inverse. Measured
+# (64 nodes, seeded): affine in q̇ only 0.063 / 0.042 / 0.050 (nearest / blend 3 / smooth), with the
+# state term (local_q) 0.018 / 0.016 / 0.020; the bounds leave a factor of 1.5-1.9.
+READOUT_BOUNDS = {
+    ("affine_in_qdot", "nearest", 1): 0.10,
+    ("affine_in_qdot", "nearest", 3): 0.07,
+    ("affine_in_qdot", "smooth", 1): 0.08,
+    ("local_q", "nearest", 1): 0.03,
+    ("local_q", "nearest", 3): 0.03,
+    ("local_q", "smooth", 1): 0.03,
+}
+
+
+@pytest.mark.parametrize(("local", "readout", "blend"), list(READOUT_BOUNDS), ids=lambda v: str(v))
+def test_each_readout_approximates_the_bioreactor_inverse(bioreactor_maps, local, readout, blend):
+    net = bioreactor_maps[local]
+    net.readout, net.blend = readout, blend
+    try:
+        error = _relative_error(net)
+    finally:
+        net.readout, net.blend = "nearest", 1
+    assert error < READOUT_BOUNDS[(local, readout, blend)], f"{local}/{readout}/{blend}: {error:.4f}"
+
+
+def test_smooth_readout_is_continuous_in_q_and_the_winner_take_all_one_is_not(bioreactor_maps):
+    """Along a fine line through the map (crossing many cells), a step of h in q changes the smooth
+    read-out by O(h) — at most 20 h ‖u‖_∞ (measured 2.1 h ‖u‖_∞) — while the winner's read-out jumps
+    (measured 0.039, 540 h ‖u‖_∞) where the winner changes."""
+    net = bioreactor_maps["local_q"]
+    steps = 20001
+    s = torch.linspace(0.0, 1.0, steps, dtype=F64).unsqueeze(-1)
+    q = torch.tensor([0.08, 0.6], dtype=F64) + s * torch.tensor([0.24, 0.3], dtype=F64)
+    qdot = torch.tensor([[0.01, -0.02]], dtype=F64).expand(steps, -1)
+    h = float((q[1] - q[0]).norm() / torch.tensor([0.3, 0.4], dtype=F64).norm())  # a step in normalised units
+    net.readout = "smooth"
+    u_smooth = net(q, qdot)
+    net.readout = "nearest"
+    u_nearest = net(q, qdot)
+    scale = float(u_smooth.abs().max())
+    jump_smooth = float((u_smooth[1:] - u_smooth[:-1]).abs().max())
+    jump_nearest = float((u_nearest[1:] - u_nearest[:-1]).abs().max())
+    assert jump_smooth < 20 * h * scale, (jump_smooth, h, scale)
+    assert jump_nearest > 1e-3 > jump_smooth
+    # and it stays affine in q̇ (the SDS read-out's contract): p(q, a + b) − p(q, a) = p(q, b) − p(q, 0)
+    net.readout = "smooth"
+    a, b = torch.full((5, 2), 0.01, dtype=F64), torch.full((5, 2), -0.02, dtype=F64)
+    zero = torch.zeros_like(a)
+    torch.testing.assert_close(net(q[:5], a + b) - net(q[:5], a), net(q[:5], b) - net(q[:5], zero))
+    net.readout = "nearest"
+
+
+def test_local_q_needs_the_correlation_fit_and_legacy_readout_names_still_load():
+    with pytest.raises(ValueError, match="network.local_q=true needs network.fit=correlation"):
+        PDAMap(2, 2, [0.0, 0.0], [1.0, 1.0], fit="connections", local_q=True)
+    with pytest.raises(ValueError, match="network.readout='fancy'"):
+        PDAMap(2, 2, [0.0, 0.0], [1.0, 1.0], readout="fancy")
+    legacy = PDAMap(2, 2, [0.0, 0.0], [1.0, 1.0], readout="correlation")  # a checkpoint's config from before `fit`
+    assert legacy.local_fit.fit == "correlation" and legacy.readout == "nearest"
+
+
 # ------------------------------------------------------------------------------------ GDL
 def test_neural_gas_spreads_nodes_and_connects_near_neighbours():
     units = 30

@@ -242,9 +242,11 @@ def make_network(
     nominal: ControlAffinePlant,
     perturbation: Perturbation,
     region: tuple[list[float], list[float]] | None,
+    **kwargs: Any,
 ) -> InverseModel:
     """Instantiate the network: the analytic inverse of the (perturbed) model plant, or a learned
-    network of the plant's sizes over the operating ``region`` (``(low, high)``)."""
+    network of the plant's sizes over the operating ``region`` (``(low, high)``) with constructor
+    arguments ``kwargs`` beyond the config (e.g. an ``anneal_steps`` from the learning budget)."""
     if is_learned(network_cfg):
         if region is None:
             name, plant = option_name("network", network_cfg), plant_option(nominal)
@@ -254,7 +256,13 @@ def make_network(
                 f"(python scripts/evaluate.py checkpoint=outputs/learn/<run>/checkpoint.pt experiment=...)"
             )
         return instantiate_checked(
-            network_cfg, "network", n=nominal.n, m=nominal.m, region_low=list(region[0]), region_high=list(region[1])
+            network_cfg,
+            "network",
+            n=nominal.n,
+            m=nominal.m,
+            region_low=list(region[0]),
+            region_high=list(region[1]),
+            **kwargs,
         )
     return instantiate_checked(network_cfg, "network", plant=perturbation.model_plant(nominal))
 
@@ -334,6 +342,7 @@ def make_protocol(cfg: DictConfig, q0: Tensor, setpoints: Tensor, batch: int, de
         control_dt=float(cfg.sim.control_dt),
         integrator=str(cfg.sim.integrator),
         settle_threshold_pct=float(cfg.experiment.settle_threshold_pct),
+        tv_window_s=float(cfg.experiment.get("tv_window_s", 20.0)),
     )
 
 

@@ -26,7 +26,9 @@ def case_metrics(result: RolloutResult, names: list[str]) -> dict[str, dict]:
     """Per-case metrics (one episode per case, in batch order).
 
     ``phase_end_error_pct`` and ``settle_time_s`` are ``[[per component] per phase]``;
-    ``rms_error_pct`` is per component over the run; ``diverged`` counts diverged episodes;
+    ``rms_error_pct`` is per component over the run; ``control_tv`` is ``[[per control] per phase]``,
+    the total variation of each control over the last ``tv_window_s`` of the phase (chattering);
+    ``diverged`` counts diverged episodes;
     ``None`` marks a value that does not exist (not settled by the phase end, or diverged).
     """
     out = {}
@@ -35,6 +37,7 @@ def case_metrics(result: RolloutResult, names: list[str]) -> dict[str, dict]:
             "phase_end_error_pct": _nested(result.phase_end_error_pct[:, i]),
             "settle_time_s": _nested(result.settle_time_s[:, i]),
             "rms_error_pct": _nested(result.rms_error_pct[i]),
+            "control_tv": _nested(result.control_tv[:, i]),
             "diverged": int(result.diverged[i]),
             "diverged_at_s": clean_float(float(result.diverged_at_s[i])),
         }

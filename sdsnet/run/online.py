@@ -47,6 +47,17 @@ class LearnConfig(TrackingConfig):
     )
 
 
+def budget_kwargs(network_cfg: DictConfig, s: TrainSettings, control_dt: float, ckpt: dict | None = None) -> dict:
+    """Constructor arguments that come from the learning budget rather than the config: a network whose
+    ``anneal_steps`` is null anneals over the run's pairs, ``episodes × batch × episode_s / Δt_c``
+    (a resumed run keeps the schedule it was started with, from the checkpoint's ``network_kwargs``)."""
+    if "anneal_steps" not in network_cfg or network_cfg.anneal_steps is not None:
+        return {}
+    if ckpt is not None and "anneal_steps" in (ckpt.get("network_kwargs") or {}):
+        return {"anneal_steps": int(ckpt["network_kwargs"]["anneal_steps"])}
+    return {"anneal_steps": s.episodes * s.batch * round(s.episode_s / control_dt)}
+
+
 # what may stand beside resume= on the command line (plant / network are checked against the checkpoint)
 RESUME_KEYS = {
     "resume", "experiment", "experiment.train.episodes", "experiment.train.progress", "threads", "plant", "network"
@@ -73,18 +84,20 @@ class Learn(Experiment):
         nominal = build_plant(cfg, device, dtype)
         perturbation = build_perturbation(cfg, nominal)
         self.settings = s = TrainSettings.from_cfg(cfg.experiment.train, nominal)
+        ckpt = read_checkpoint(cfg.resume) if cfg.get("resume") else None
+        self.network_kwargs = budget_kwargs(cfg.network, s, float(cfg.sim.control_dt), ckpt)
         if network is None:
             if not is_learned(cfg.network):
                 raise ValueError(
                     f"experiment {cfg.experiment.name} learns a network: network={cfg.network._target_} has "
                     "nothing to learn; use network=pda|rbf|cmac|llm|mlp"
                 )
-            network = make_network(cfg.network, nominal, perturbation, (s.region_low, s.region_high))
+            region = (s.region_low, s.region_high)
+            network = make_network(cfg.network, nominal, perturbation, region, **self.network_kwargs)
         self.network = network.to(device, dtype)
         build(cfg, network=self.network)  # validates the evaluation protocol before any learning
         self.learner = OnlineLearner(cfg, nominal, self.network, s)
-        if cfg.get("resume"):
-            ckpt = read_checkpoint(cfg.resume)
+        if ckpt is not None:
             load_network_state(self.network, ckpt, cfg.resume)
             self.learner.load(ckpt["train_state"])
             log.info("resuming %s from episode %d", cfg.resume, self.learner.episode)
@@ -125,6 +138,7 @@ class Learn(Experiment):
             self.network,
             network_region=[list(s.region_low), list(s.region_high)],
             train_state=self.learner.state(),
+            network_kwargs=self.network_kwargs,
         )
 
     def _evaluation(self, ctx: RunContext, row: dict[str, float], step: int) -> None:

@@ -33,6 +33,7 @@ class TrackingConfig:
     setpoints: list[list[float]] = MISSING  # one set-point per phase
     phase_s: float = MISSING  # seconds per phase
     settle_threshold_pct: float = 2.0  # settle time: |e| stays below this (%)
+    tv_window_s: float = 20.0  # control_tv: total variation of each control over the last this-many s of a phase
     # one episode per case, in one batched rollout: name -> CaseSpec keys, checked by parse_cases (a
     # dict of dataclasses would refuse a case added on the command line, +experiment.cases.x={...})
     cases: dict[str, Any] = field(default_factory=dict)

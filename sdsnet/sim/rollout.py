@@ -32,6 +32,7 @@ class Protocol:
     control_dt: float = 0.5
     integrator: str = "euler"
     settle_threshold_pct: float = 2.0
+    tv_window_s: float = 20.0  # control_tv: the total variation of u over the last this-many s of each phase
 
     def validate(self, plant: ControlAffinePlant) -> None:
         """Raise ``ValueError`` naming the key for any value outside its allowed range."""
@@ -46,6 +47,8 @@ class Protocol:
             )
         if not (math.isfinite(self.settle_threshold_pct) and self.settle_threshold_pct > 0):
             raise ValueError(f"experiment.settle_threshold_pct={self.settle_threshold_pct} must be > 0")
+        if not (math.isfinite(self.tv_window_s) and self.tv_window_s > 0):
+            raise ValueError(f"experiment.tv_window_s={self.tv_window_s} must be a finite number > 0 (seconds)")
         if self.q0.dim() != 2:
             raise ValueError(f"experiment.q0: expected (B, n), got shape {tuple(self.q0.shape)}")
         if self.setpoints.dim() != 3 or self.setpoints.shape[1] != self.q0.shape[0]:
@@ -69,6 +72,9 @@ class RolloutResult:
     * ``settle_time_s: (P, B, n)`` time from the phase start after which |error| stays below the
       threshold (NaN: not settled by the phase end);
     * ``rms_error_pct: (B, n)`` RMS of the error in % over all control instants;
+    * ``control_tv: (P, B, m)`` total variation ``Σ_k |u_k − u_{k−1}|`` of each control over the
+      control instants of the last ``protocol.tv_window_s`` seconds of each phase (chattering shows
+      here: a smooth approach to a set-point has a small one);
     * ``diverged: (B,)`` bool, ``diverged_at_s: (B,)`` (NaN if not diverged);
     * ``compiled``: whether the control interval ran as a compiled kernel (``sim.compile``);
     * with ``record=True``: ``t: (K+1,)``, ``q: (K+1, B, n)``, ``q_star: (K+1, B, n)``,
@@ -78,6 +84,7 @@ class RolloutResult:
     phase_end_error_pct: Tensor
     settle_time_s: Tensor
     rms_error_pct: Tensor
+    control_tv: Tensor
     diverged: Tensor
     diverged_at_s: Tensor
     env_steps: int
@@ -107,6 +114,8 @@ def interval(
     diverged_at: Tensor,
     last_above: Tensor,
     sq_sum: Tensor,
+    tv: Tensor,
+    tv_from: Tensor,
     k: Tensor,
     noise: Tensor | None,
     noise_std: float,
@@ -122,8 +131,10 @@ def interval(
     Tensors only, no host synchronisation (divergence is a mask), so that ``torch.compile`` makes it
     one kernel. ``q: (B, n)`` the true state, ``k: ()`` long the index of this control instant,
     ``last_above: (B, n)`` long the last instant whose |error| was at or above ``threshold``,
-    ``noise: (B, n)`` standard normal sensor noise (or ``None``). Returns the next ``(q, u, active,
-    diverged_at, last_above, sq_sum, k + 1, err)`` with ``err: (B, n)`` the error in % at this instant.
+    ``tv: (B, m)`` the control's total variation so far, to which ``|u − u_prev|`` is added from the
+    instant after ``tv_from: ()`` long on, ``noise: (B, n)`` standard normal sensor noise (or ``None``).
+    Returns the next ``(q, u, active, diverged_at, last_above, sq_sum, tv, k + 1, err)`` with
+    ``err: (B, n)`` the error in % at this instant.
     ``layout`` (optional) is applied to the returned state and control (the compiled path keeps them
     column-major, see ``columns``).
     """
@@ -135,6 +146,7 @@ def interval(
     u = controller.act(measured, q_star, qdot=qdot, active=active)
     bad_u = ~all_columns(torch.isfinite(u)) & active
     u = torch.where(active.unsqueeze(-1) & ~bad_u.unsqueeze(-1), plant.clip(u), torch.zeros_like(u))
+    tv = tv + torch.where(k > tv_from, (u - u_prev).abs(), torch.zeros_like(u))
     q_new = plant.advance(q, u, dt, n_sub, integrator)
     bad = (bad_u | ~plant.in_domain(q_new)) & active
     k = k + 1
@@ -143,8 +155,8 @@ def interval(
     active = active & ~bad
     q = torch.where(active.unsqueeze(-1), q_new, q)
     if layout is not None:
-        q, u, last_above, sq_sum = layout(q), layout(u), layout(last_above), layout(sq_sum)
-    return q, u, active, diverged_at, last_above, sq_sum, k, err
+        q, u, last_above, sq_sum, tv = layout(q), layout(u), layout(last_above), layout(sq_sum), layout(tv)
+    return q, u, active, diverged_at, last_above, sq_sum, tv, k, err
 
 
 def columns(x: Tensor) -> Tensor:
@@ -222,6 +234,8 @@ def rollout(
     diverged_at = torch.full((batch,), math.nan, dtype=q.dtype, device=q.device)
     phase_end = torch.empty(n_phases, batch, n, dtype=q.dtype, device=q.device)
     settle = torch.empty(n_phases, batch, n, dtype=q.dtype, device=q.device)
+    control_tv = torch.empty(n_phases, batch, plant.m, dtype=q.dtype, device=q.device)
+    window = min(per_phase, max(1, round(protocol.tv_window_s / dtc)))  # control instants in the TV window
     sq_sum = torch.zeros(batch, n, dtype=q.dtype, device=q.device)
     k_t = torch.zeros((), dtype=torch.long, device=q.device)
     rec_t, rec_q, rec_qs, rec_e, rec_u = [], [], [], [], []
@@ -240,6 +254,8 @@ def rollout(
             q_star = setpoints[p] if layout is None else layout(setpoints[p])
             scale = plant.error_scale(q_star)
             last_above = torch.full_like(q, k - 1, dtype=torch.long)
+            tv = torch.zeros_like(u_prev)
+            tv_from = torch.tensor(k + per_phase - window, dtype=torch.long, device=q.device)
             noises = _noise_chunks(generator, tuple(q.shape), per_phase, q) if measurement_noise > 0 else None
             for _ in range(per_phase):
                 if record:
@@ -254,9 +270,9 @@ def rollout(
                 if noise is not None and layout is not None:
                     noise = layout(noise)
                 step = fast if k > 0 else interval  # the first act (no previous state) runs once: not compiled
-                q, u_prev, active, diverged_at, last_above, sq_sum, k_t, err = step(
-                    plant, controller, q, q_star, scale, u_prev, active, diverged_at, last_above, sq_sum, k_t,
-                    noise, measurement_noise, threshold, dt, n_sub, protocol.integrator, dtc, layout,
+                q, u_prev, active, diverged_at, last_above, sq_sum, tv, k_t, err = step(
+                    plant, controller, q, q_star, scale, u_prev, active, diverged_at, last_above, sq_sum, tv,
+                    tv_from, k_t, noise, measurement_noise, threshold, dt, n_sub, protocol.integrator, dtc, layout,
                 )  # fmt: skip
                 if record:
                     rec_e.append(err)
@@ -265,6 +281,7 @@ def rollout(
             # phase end: measured against this phase's set-point (the next phase measures q again)
             err = 100.0 * (q - q_star) / scale
             phase_end[p] = err
+            control_tv[p] = tv
             last_above = torch.where(err.abs() >= threshold, k, last_above)
             settled = (last_above - (k - per_phase) + 1).to(q.dtype) * dtc
             settle[p] = torch.where(last_above >= k, torch.full_like(settle[p], math.nan), settled)
@@ -287,6 +304,7 @@ def rollout(
         phase_end_error_pct=torch.where(dead.unsqueeze(0), nan, phase_end),
         settle_time_s=torch.where(dead.unsqueeze(0), nan, settle),
         rms_error_pct=torch.where(dead, nan, (sq_sum / samples).sqrt()),
+        control_tv=torch.where(dead.unsqueeze(0), nan, control_tv),
         diverged=~active,
         diverged_at_s=diverged_at,
         env_steps=batch * k * n_sub,

@@ -9,7 +9,9 @@ defaults:
 
 network:
   kappa: true                  # drift-free plant: CCs rescaled to the action that crosses the edge
-  readout: connections         # the planner reads the control connections
+  fit: connections             # the planner reads the control connections (readout=velocity: their local fits)
+  readout: nearest             # forward(q, v) of readout=velocity: the winner's local inverse
+  local_q: false               # (a CC's mean pair holds no state)
 
 experiment:
   name: pda_obstacles

@@ -18,8 +18,10 @@ gng_decay: 0.995
 kappa: false               # true: rescale CCs to the action that crosses the whole edge (drift-free plants only)
 edge_time: 0.05            # s: the time a κ-rescaled CC takes along its edge; planner speed scale
 ridge: 1.0e-6              # relative ridge of the local affine inverse u = P_i q̇ + s_i
-blend: 1                   # nearest nodes blended in the affine read-out (1: winner only)
-coverage_width: null       # σ of coverage() in normalised units; null: the cell size N^(-1/n)
+blend: 1                   # readout=nearest: nearest nodes blended (1: winner only)
+coverage_width: null       # σ of the GDL activities (smooth read-out, coverage) in normalised units; null: the cell size N^(-1/n)
 neighbour_weight: 0.5      # weight of the GC neighbours' control connections in a node's affine fit
 count_weighted: false      # weigh each connection's mean pair by its number of samples
-readout: correlation       # local affine inverse from: connections (CC mean pairs) | correlation (node's Hebbian correlations)
+fit: correlation           # local affine inverses from: connections (CC mean pairs) | correlation (node's Hebbian correlations)
+readout: smooth            # forward: smooth (activity-weighted blend over the active node's GC neighbourhood) | nearest (winner, or `blend` nearest)
+local_q: true              # the local inverses are also linear in the state: u = P_i q̇ + G_i x + s_i (needs fit=correlation)

@@ -14,7 +14,7 @@ Four layers (SPEC §3.1), one module each, wired by ``PDAMap`` (``map``):
 * **CL** (``hebbian``) — the control connections ``W_ij ∈ Rᵐ`` (running means of the actions whose
   responses went along ``i→j``, with the responses ``Ξ_ij`` beside them).
 
-Two read-outs: ``forward(q, q̇)`` is a local affine inverse ``u = P_i q̇ + s_i`` (``readout``, for
+Two read-outs: ``forward(q, q̇)`` blends local affine inverses ``u = P_i q̇ + s_i`` (``readout``, for
 SDS); ``diffusion_field`` + ``plan_action`` is the planner of SPEC §3.4–§3.5 (``planner``).
 """
 
@@ -23,7 +23,7 @@ from sdsnet.models.pda.graph import segments_meet_boxes
 from sdsnet.models.pda.hebbian import Connections, running_mean
 from sdsnet.models.pda.map import NODE_BUFFERS, PDAMap
 from sdsnet.models.pda.planner import FIELD_METHODS, PLAN_MODES
-from sdsnet.models.pda.readout import READOUTS, LocalFit
+from sdsnet.models.pda.readout import FITS, READOUTS, LocalFit
 
 __all__ = [
     "PDAMap",
@@ -31,6 +31,7 @@ __all__ = [
     "FIELD_METHODS",
     "PLAN_MODES",
     "READOUTS",
+    "FITS",
     "NODE_BUFFERS",
     "GNGSettings",
     "NeuralGasSchedule",

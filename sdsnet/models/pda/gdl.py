@@ -174,7 +174,7 @@ def neural_gas(w: Tensor, x: Tensor, valid: Tensor, eps: Tensor, lam: Tensor) ->
             return best, winner, runner_up
         w.copy_(start)
     big_n = w.shape[0]
-    weights = (rank_weights(eps, lam, big_n) * valid[:, None].to(w.dtype)).unsqueeze(-1).unbind(0)
+    weights = (rank_weights(eps, lam, big_n).to(w.dtype) * valid[:, None].to(w.dtype)).unsqueeze(-1).unbind(0)
     h = torch.empty(big_n, 1, dtype=w.dtype, device=w.device)
     best, ranked = [], []
     for xk, gk in zip(x.unbind(0), weights):

@@ -67,13 +67,22 @@ def running_mean(
 
 
 def associate_nodes(
-    nodes: Connections, corr: Tensor, cross: Tensor, i: Tensor, qdot: Tensor, u: Tensor, mask: Tensor | None = None
+    nodes: Connections,
+    corr: Tensor,
+    cross: Tensor,
+    i: Tensor,
+    qdot: Tensor,
+    u: Tensor,
+    mask: Tensor | None = None,
+    state: Tensor | None = None,
 ) -> None:
     """In place: the pairs ``(q̇, u)`` (``(B, n)``, ``(B, m)``) into their winners ``i: (B,)``: the node
-    means and the correlations ``corr (N, n+1, n+1) = ⟨φ φᵀ⟩``, ``cross (N, n+1, m) = ⟨φ uᵀ⟩``, ``φ = [q̇, 1]``.
+    means and the correlations ``corr (N, d, d) = ⟨φ φᵀ⟩``, ``cross (N, d, m) = ⟨φ uᵀ⟩`` of ``φ = [q̇, 1]``
+    (``d = n + 1``), or ``φ = [q̇, x, 1]`` (``d = 2n + 1``) with the pairs' (normalised) ``state: (B, n)``.
     Pairs where ``mask`` is false are left out."""
     big_n = nodes.count.shape[0]
-    phi = torch.cat((qdot, torch.ones_like(qdot[:, :1])), dim=-1)
+    parts = (qdot,) if state is None else (qdot, state.to(qdot.dtype))
+    phi = torch.cat((*parts, torch.ones_like(qdot[:, :1])), dim=-1)
     running_mean(
         corr.view(big_n, -1),
         cross.view(big_n, -1),

@@ -18,7 +18,7 @@ from sdsnet.models.base import LearnedInverse, to_floats
 from sdsnet.models.pda import gdl, graph, hebbian, readout
 from sdsnet.models.pda.gdl import GDL_KINDS, GNGSettings, NeuralGasSchedule
 from sdsnet.models.pda.planning import PlanningMixin
-from sdsnet.models.pda.readout import LocalFit
+from sdsnet.models.pda.readout import FITS, READOUTS, LocalFit
 
 # per-node buffers and how many leading dimensions index nodes (resized when a GNG grows or shrinks)
 _PER_NODE = ("prototypes", "error", "node_action", "node_response", "node_count", "node_corr", "node_cross")
@@ -39,9 +39,15 @@ class PDAMap(PlanningMixin, LearnedInverse):
     * ``kappa``: rescale each associated action by ``κ = ⟨q̇, (w_j − w_i)/edge_time⟩/‖q̇‖²`` so that
       ``W_ij`` is the action that moves the plant along the whole edge in ``edge_time`` seconds
       (SPEC §3.6; consistent only for drift-free plants, where the response is linear in ``u``);
-    * ``ridge``: relative ridge of the local affine fits; ``blend``: number of nearest nodes
-      whose affine read-outs are blended (1: the winner only); ``coverage_width``: σ of
-      ``coverage`` in normalised units (default: the cell size ``N^(−1/n)``).
+    * ``fit``: where the local affine inverses ``u = P_i q̇ + s_i`` come from, ``"connections"`` (the
+      control connections' mean pairs) or ``"correlation"`` (the node's Hebbian correlations, i.e. least
+      squares over its samples); ``ridge``: their relative ridge; ``neighbour_weight``: weight of the
+      GC neighbours' statistics in a node's fit;
+    * ``readout``: how ``forward`` combines them, ``"smooth"`` (the activity-weighted blend over the
+      active node's GC neighbourhood, continuous in ``q``) or ``"nearest"`` (the winner's, or a
+      softmax blend of the ``blend`` nearest nodes'); ``coverage_width``: σ of the GDL activities
+      (``coverage``, blending) in normalised units (default: the cell size ``N^(−1/n)``). A legacy
+      ``readout="connections" | "correlation"`` (before ``fit`` existed) means that fit, ``"nearest"``.
 
     Tensors (buffers, in the state dict): ``prototypes (N, n)`` normalised ``w_i``,
     ``adjacency (N, N)`` bool, ``edge_age (N, N)``, ``error (N,)`` (GNG), ``cc_action (N, N, m)``
@@ -59,6 +65,7 @@ class PDAMap(PlanningMixin, LearnedInverse):
         region_high: list[float] | tuple[float, ...],
         input: str = "affine",
         seed: int = 0,
+        qdot_scale: float | list[float] = 1.0,
         units: int = 150,
         gdl: str = "neural_gas",
         ng_eps: Sequence[float] = (0.5, 0.005),
@@ -78,9 +85,11 @@ class PDAMap(PlanningMixin, LearnedInverse):
         coverage_width: float | None = None,
         neighbour_weight: float = 0.0,
         count_weighted: bool = False,
-        readout: str = "connections",
+        fit: str | None = None,
+        readout: str = "nearest",
+        local_q: bool = False,
     ) -> None:
-        super().__init__(n, m, region_low, region_high, input=input, seed=seed)
+        super().__init__(n, m, region_low, region_high, input=input, seed=seed, qdot_scale=qdot_scale)
         if input != "affine":
             raise ValueError(f"network.input={input!r}: PDAMap's read-out is affine in q̇; allowed: ['affine']")
         if isinstance(units, bool) or int(units) != units or units < 2:
@@ -104,7 +113,19 @@ class PDAMap(PlanningMixin, LearnedInverse):
         if coverage_width is not None and not (math.isfinite(float(coverage_width)) and coverage_width > 0):
             raise ValueError(f"network.coverage_width={coverage_width} must be > 0 (normalised units) or null")
         self.coverage_width = None if coverage_width is None else float(coverage_width)
-        self.local_fit = LocalFit.checked(readout, count_weighted, neighbour_weight, ridge)
+        if readout in FITS and fit is None:  # before the read-outs had a key: ``readout`` named the fit
+            fit, readout = readout, "nearest"
+        if readout not in READOUTS:
+            raise ValueError(f"network.readout={readout!r} is not known; allowed: {list(READOUTS)}")
+        self.readout = readout
+        fit = "connections" if fit is None else fit
+        self.local_fit = LocalFit.checked(fit, count_weighted, neighbour_weight, ridge)
+        if not isinstance(local_q, bool):
+            raise ValueError(f"network.local_q={local_q!r} must be true or false")
+        if local_q and fit != "correlation":
+            raise ValueError(f"network.local_q=true needs network.fit=correlation (got {fit!r}): a control "
+                             "connection's mean pair holds no state")
+        self.local_q = local_q
 
         start = self.units if gdl == "neural_gas" else 2
         dtype = torch.float64
@@ -118,10 +139,11 @@ class PDAMap(PlanningMixin, LearnedInverse):
         self.register_buffer("node_action", torch.zeros(start, m, dtype=dtype))
         self.register_buffer("node_response", torch.zeros(start, n, dtype=dtype))
         self.register_buffer("node_count", torch.zeros(start, dtype=torch.long))
-        self.register_buffer("node_corr", torch.zeros(start, n + 1, n + 1, dtype=dtype))
-        self.register_buffer("node_cross", torch.zeros(start, n + 1, m, dtype=dtype))
+        d = 2 * n + 1 if self.local_q else n + 1  # node correlations of φ = [q̇, (x), 1]
+        self.register_buffer("node_corr", torch.zeros(start, d, d, dtype=dtype))
+        self.register_buffer("node_cross", torch.zeros(start, d, m, dtype=dtype))
         self.register_buffer("gdl_steps", torch.zeros((), dtype=torch.long))
-        self._fit: tuple[Tensor, Tensor] | None = None
+        self._fit: tuple[Tensor, Tensor, Tensor | None] | None = None
 
     # ------------------------------------------------------------------ GDL: nodes and competition
     @property
@@ -201,8 +223,19 @@ class PDAMap(PlanningMixin, LearnedInverse):
         if self.gdl == "gng" and self.guarded:  # a GNG resizes its buffers: the guard keeps the whole state
             snapshot = {k: v.detach().clone() for k, v in self.state_dict().items()}
             self.journal_undo(lambda kept: None if bool(kept) else self.load_state_dict(snapshot))
-        stats = self._geometry(q, mask)
-        stats.update(self._associate(q, qdot, u, mask))
+        x = self.normalise_q(q.to(self.prototypes.dtype))
+        return self.learn_in_region(x, q, qdot, u, mask, self._learn_inside)
+
+    def _learn_inside(self, q: Tensor, qdot: Tensor, u: Tensor, inside: Tensor, valid: Tensor) -> dict:
+        """``learn`` on the pairs ``inside`` the region; ``loss``: the mean squared error of the ``valid``
+        pairs' actions before the step."""
+        dtype = self.prototypes.dtype
+        with torch.no_grad():
+            err = (self(q, qdot) - u.to(dtype)).pow(2).sum(-1)
+        loss = (err * valid.to(dtype)).sum() / (valid.sum().to(dtype).clamp(min=1.0) * self.m)
+        stats = self._geometry(q, inside)
+        stats.update(self._associate(q, qdot, u, inside))
+        stats["loss"] = loss
         return stats
 
     def learn_geometry(self, q: Tensor) -> dict[str, float]:
@@ -216,15 +249,17 @@ class PDAMap(PlanningMixin, LearnedInverse):
     def _geometry(self, q: Tensor, mask: Tensor | None) -> dict[str, Tensor | float]:
         """``learn_geometry`` on the samples where ``mask`` holds, with the statistics as tensors."""
         x = self._x(q).detach()
+        units = torch.full((), float(self.num_nodes), dtype=x.dtype, device=x.device)
         if x.shape[0] == 0:
-            return {"quantisation_error": 0.0, "units": float(self.num_nodes), "edges": self._edge_count()}
+            return {"quantisation_error": torch.zeros_like(units), "units": units, "edges": self._edge_count()}
         valid = torch.ones(x.shape[0], dtype=torch.bool, device=x.device) if mask is None else mask
         if self.gdl == "neural_gas":
             qerr = self._neural_gas(x, valid)
         else:
             qerr = self._gng(x, valid)
         self._fit = None
-        return {"quantisation_error": qerr, "units": float(self.num_nodes), "edges": self._edge_count()}
+        units = torch.full((), float(self.num_nodes), dtype=x.dtype, device=x.device)  # a GNG may have grown
+        return {"quantisation_error": qerr, "units": units, "edges": self._edge_count()}
 
     def _edge_count(self) -> Tensor:
         return self.adjacency.sum().to(self.prototypes.dtype) / 2
@@ -253,7 +288,7 @@ class PDAMap(PlanningMixin, LearnedInverse):
         count = valid.sum()
         self.gdl_steps += count
         zero = torch.zeros((), dtype=best.dtype, device=best.device)
-        return torch.where(valid, best, zero).cumsum(0)[-1] / count  # summed in sample order
+        return torch.where(valid, best, zero).cumsum(0)[-1] / count.clamp(min=1)  # summed in sample order
 
     def _gng(self, x: Tensor, valid: Tensor) -> Tensor:
         """``gdl.growing_neural_gas`` on the samples of ``valid`` (read back to the host); the per-node buffers
@@ -300,11 +335,12 @@ class PDAMap(PlanningMixin, LearnedInverse):
         dtype = self.prototypes.dtype
         q, qdot, u = q.to(dtype), qdot.to(dtype), u.to(dtype)
         if q.shape[0] == 0:
-            return {"associated": 0.0}
+            return {"associated": torch.zeros((), dtype=dtype, device=q.device)}
         i = self.winner(q)
         for t in (self.node_action, self.node_response, self.node_count, self.node_corr, self.node_cross):
             self.journal(t, i)
-        hebbian.associate_nodes(self._nodes(), self.node_corr, self.node_cross, i, qdot, u, mask)
+        state = self._x(q) if self.local_q else None
+        hebbian.associate_nodes(self._nodes(), self.node_corr, self.node_cross, i, qdot, u, mask, state=state)
         rows = self._edge_rows()
 
         def before(index: Tensor) -> None:
@@ -324,12 +360,13 @@ class PDAMap(PlanningMixin, LearnedInverse):
             before=before,
         )
         self._fit = None
-        counted = q.shape[0] if mask is None else mask.sum()
+        counted = q.shape[0] if mask is None else mask.sum().clamp(min=1)
         return {"associated": ok.sum().to(dtype) / counted}
 
     # ------------------------------------------------------------------ read-out 1: local affine inverse
-    def _fitted(self) -> tuple[Tensor, Tensor]:
-        """``P (N, m, n)`` and ``s (N, m)`` of the local inverses ``u = P_i q̇ + s_i`` (cached until learning)."""
+    def _fitted(self) -> tuple[Tensor, Tensor, Tensor | None]:
+        """``P (N, m, n)``, ``s (N, m)`` and ``G (N, m, n)`` (``local_q``, else ``None``) of the local
+        inverses ``u = P_i q̇ + G_i x + s_i`` (cached until learning)."""
         p0 = self.prototypes
         if self._fit is not None and self._fit[0].dtype == p0.dtype and self._fit[0].device == p0.device:
             return self._fit
@@ -339,13 +376,19 @@ class PDAMap(PlanningMixin, LearnedInverse):
         return self._fit
 
     def forward(self, q: Tensor, qdot: Tensor) -> Tensor:
-        """``u = P_i q̇ + s_i`` of the winner (or blended over the ``blend`` nearest nodes): ``(B, m)``."""
-        p_mat, s = self._fitted()
+        """``u = p(q, q̇)``: ``(B, m)`` — the activity-weighted blend of the local inverses over the active
+        node's GC neighbourhood (``readout="smooth"``, ``readout.smooth``), or the winner's local inverse
+        (``"nearest"``, blended over the ``blend`` nearest nodes when ``blend > 1``)."""
+        p_mat, s, g_mat = self._fitted()
         qdot = qdot.to(p_mat.dtype)
+        x = self._x(q)
+        offset = readout.offsets(s, g_mat, x)
+        if self.readout == "smooth":
+            return readout.smooth(p_mat, offset, self._sqdist(x), self.adjacency, self._width(), qdot)
         if self.blend == 1:
-            return readout.affine(p_mat, s, self.winner(q), qdot)
-        near = self._sqdist(self._x(q)).topk(self.blend, dim=-1, largest=False)
-        return readout.blended(p_mat, s, near.indices, near.values, self._width(), qdot)
+            return readout.affine(p_mat, offset, self._sqdist(x).argmin(dim=-1), qdot)
+        near = self._sqdist(x).topk(self.blend, dim=-1, largest=False)
+        return readout.blended(p_mat, offset, near.indices, near.values, self._width(), qdot)
 
     def _width(self) -> float:
         return self.coverage_width if self.coverage_width is not None else self.num_nodes ** (-1.0 / self.n)

@@ -1,10 +1,18 @@
-"""Read-out 1 of the PDA map: a local affine inverse ``u = P_i q̇ + s_i`` per GDL node (for SDS).
+"""Read-out 1 of the PDA map: local affine inverses ``u = P_i q̇ + s_i`` per GDL node (for SDS).
 
 Each node fits ``[P_i, s_i]`` by ridge-regularised least squares, either on the mean pairs of its
-control connections and its own (``readout="connections"``, each pair weighted 1 or by its number
-of samples) or on all its samples, from the node correlations (``readout="correlation"``);
-``neighbour_weight > 0`` lets a node's GC neighbours' statistics join its fit. ``forward`` uses the
-winner's inverse or blends the ``blend`` nearest ones; ``coverage`` says where the map has data.
+control connections and its own (``fit="connections"``, each pair weighted 1 or by its number
+of samples) or on all its samples, from the node correlations (``fit="correlation"``);
+``neighbour_weight > 0`` lets a node's GC neighbours' statistics join its fit.
+
+How ``forward`` combines them (``readout``):
+
+* ``"smooth"`` (``smooth``): an associative blend over the active node's geometrical
+  neighbourhood, weighted by the GDL activities — continuous in ``q`` and affine in ``q̇``;
+* ``"nearest"`` (``affine`` / ``blended``): the winner's inverse (``blend = 1``, piecewise affine,
+  discontinuous across cell boundaries) or a softmax blend of the ``blend`` nearest nodes'.
+
+``coverage`` says where the map has data.
 """
 
 from __future__ import annotations
@@ -17,22 +25,23 @@ from torch import Tensor
 
 from sdsnet.models.pda.hebbian import Connections
 
-READOUTS = ("connections", "correlation")
+FITS = ("connections", "correlation")
+READOUTS = ("smooth", "nearest")
 
 
 @dataclass(frozen=True)
 class LocalFit:
-    """How the local inverses are fitted: ``readout`` (``"connections"`` or ``"correlation"``),
+    """How the local inverses are fitted: ``fit`` (``"connections"`` or ``"correlation"``),
     ``count_weighted`` (a connection's mean pair weighs its number of samples instead of 1),
     ``neighbour_weight`` (weight of the GC neighbours' statistics) and the relative ``ridge``."""
 
-    readout: str = "connections"
+    fit: str = "connections"
     count_weighted: bool = False
     neighbour_weight: float = 0.0
     ridge: float = 1e-6
 
     @classmethod
-    def checked(cls, readout: str, count_weighted: bool, neighbour_weight: float, ridge: float) -> LocalFit:
+    def checked(cls, fit: str, count_weighted: bool, neighbour_weight: float, ridge: float) -> LocalFit:
         """From the ``network.*`` keys of the same names (``ValueError`` naming the key)."""
         if not (math.isfinite(float(ridge)) and ridge >= 0):
             raise ValueError(f"network.ridge={ridge} must be >= 0")
@@ -40,23 +49,26 @@ class LocalFit:
             raise ValueError(f"network.neighbour_weight={neighbour_weight} must be >= 0")
         if not isinstance(count_weighted, bool):
             raise ValueError(f"network.count_weighted={count_weighted!r} must be true or false")
-        if readout not in READOUTS:
-            raise ValueError(f"network.readout={readout!r} is not known; allowed: {list(READOUTS)}")
-        return cls(readout, count_weighted, float(neighbour_weight), float(ridge))
+        if fit not in FITS:
+            raise ValueError(f"network.fit={fit!r} is not known; allowed: {list(FITS)}")
+        return cls(fit, count_weighted, float(neighbour_weight), float(ridge))
 
 
 def local_inverses(
     edges: Connections, nodes: Connections, corr: Tensor, cross: Tensor, adjacency: Tensor, fit: LocalFit
-) -> tuple[Tensor, Tensor]:
-    """``P (N, m, n)`` and ``s (N, m)`` of the local inverses ``u = P_i q̇ + s_i``, fitted as ``fit`` says.
+) -> tuple[Tensor, Tensor, Tensor | None]:
+    """``P (N, m, n)``, ``s (N, m)`` and ``G (N, m, n)`` (or ``None``) of the local inverses
+    ``u = P_i q̇ + G_i x + s_i``, fitted as ``fit`` says.
 
-    ``edges`` / ``nodes``: the control connections and the nodes' own running means; ``corr (N, n+1,
-    n+1)`` and ``cross (N, n+1, m)`` the node correlations (``hebbian.associate_nodes``);
-    ``adjacency (N, N)`` the GCs (for ``fit.neighbour_weight``); the ridge is relative to the mean diagonal.
+    ``edges`` / ``nodes``: the control connections and the nodes' own running means; ``corr (N, d, d)``
+    and ``cross (N, d, m)`` the node correlations (``hebbian.associate_nodes``; ``d = 2n + 1`` when they
+    hold the state ``x``, which gives the state term ``G``); ``adjacency (N, N)`` the GCs (for
+    ``fit.neighbour_weight``); the ridge is relative to the mean diagonal.
     """
     dtype = corr.dtype
     big_n, n = nodes.response.shape
-    if fit.readout == "correlation":  # least squares over the node's samples, from its correlations
+    d = corr.shape[-1] if fit.fit == "correlation" else n + 1
+    if fit.fit == "correlation":  # least squares over the node's samples, from its correlations
         count = nodes.count.to(dtype).view(big_n, 1, 1)
         gram, rhs = corr * count, cross * count
     else:  # from the control connections' mean pairs (and the node's own)
@@ -72,24 +84,73 @@ def local_inverses(
         adj = adjacency.to(dtype)
         gram = gram + fit.neighbour_weight * (adj @ gram.reshape(big_n, -1)).reshape(gram.shape)
         rhs = rhs + fit.neighbour_weight * (adj @ rhs.reshape(big_n, -1)).reshape(rhs.shape)
-    scale = gram.diagonal(dim1=1, dim2=2).sum(-1) / (n + 1)
+    scale = gram.diagonal(dim1=1, dim2=2).sum(-1) / d
     lam = fit.ridge * scale + 1e-12
-    eye = torch.eye(n + 1, dtype=dtype, device=corr.device)
-    theta = torch.linalg.solve(gram + lam.view(big_n, 1, 1) * eye, rhs)  # (N, n+1, m)
-    return theta[:, :n, :].transpose(1, 2).contiguous(), theta[:, n, :].contiguous()
+    eye = torch.eye(d, dtype=dtype, device=corr.device)
+    theta = torch.linalg.solve(gram + lam.view(big_n, 1, 1) * eye, rhs)  # (N, d, m)
+    p_mat = theta[:, :n, :].transpose(1, 2).contiguous()
+    g_mat = theta[:, n : 2 * n, :].transpose(1, 2).contiguous() if d == 2 * n + 1 else None
+    return p_mat, theta[:, -1, :].contiguous(), g_mat
 
 
-def affine(p_mat: Tensor, s: Tensor, i: Tensor, qdot: Tensor) -> Tensor:
-    """``u = P_i q̇ + s_i`` of node ``i: (B,)`` for ``qdot: (B, n)``: ``(B, m)``."""
-    return (p_mat[i] @ qdot.unsqueeze(-1)).squeeze(-1) + s[i]
+def offsets(s: Tensor, g_mat: Tensor | None, x: Tensor) -> Tensor:
+    """The local inverses' offsets at the state, ``s_j + G_j x``: ``(B, N, m)`` (``(1, N, m)`` without ``G``)."""
+    if g_mat is None:
+        return s.unsqueeze(0)
+    return s.unsqueeze(0) + torch.einsum("jmn,bn->bjm", g_mat, x)
 
 
-def blended(p_mat: Tensor, s: Tensor, near: Tensor, d2: Tensor, width: float, qdot: Tensor) -> Tensor:
+def _pick(offset: Tensor, index: Tensor) -> Tensor:
+    """``offset[b, index[b, ...]]`` of ``offset: (B or 1, N, m)`` for ``index: (B, k)``: ``(B, k, m)``."""
+    rows = offset.expand(index.shape[0], -1, -1)
+    return rows.gather(1, index.unsqueeze(-1).expand(-1, -1, offset.shape[-1]))
+
+
+def affine(p_mat: Tensor, offset: Tensor, i: Tensor, qdot: Tensor) -> Tensor:
+    """``u = P_i q̇ + o_i`` of node ``i: (B,)`` for ``qdot: (B, n)`` (``offset`` of ``offsets``): ``(B, m)``."""
+    return (p_mat[i] @ qdot.unsqueeze(-1)).squeeze(-1) + _pick(offset, i.unsqueeze(-1)).squeeze(1)
+
+
+def blended(p_mat: Tensor, offset: Tensor, near: Tensor, d2: Tensor, width: float, qdot: Tensor) -> Tensor:
     """The local inverses of the nodes ``near: (B, k)`` at squared distances ``d2: (B, k)``, blended with
     weights ``softmax(−d²/σ²)`` (``σ = width``): ``(B, m)``."""
     weights = torch.softmax(-d2 / width**2, dim=-1)  # (B, k)
-    local = (p_mat[near] @ qdot.unsqueeze(1).unsqueeze(-1)).squeeze(-1) + s[near]
+    local = (p_mat[near] @ qdot.unsqueeze(1).unsqueeze(-1)).squeeze(-1) + _pick(offset, near)
     return (weights.unsqueeze(-1) * local).sum(1)
+
+
+def smooth(p_mat: Tensor, offset: Tensor, d2: Tensor, adjacency: Tensor, width: float, qdot: Tensor) -> Tensor:
+    """The associative read-out: ``u = Σ_j α_j(q) (P_j q̇ + o_j)`` with ``Σ_j α_j = 1``: ``(B, m)``
+    (``offset``: the ``o_j = s_j + G_j x`` of ``offsets``).
+
+    ``d2: (B, N)`` squared distances of the (normalised) state to the prototypes, ``adjacency (N, N)``
+    the GCs, ``width`` the σ of the GDL activities ``y_j = exp(−d_j²/2σ²)``. The weights are the
+    activities of the active node's closed GC neighbourhood ``N̄(i) = {i} ∪ N(i)``, made continuous
+    by gating with the first two nodes' *soft-winner* strengths ``g_r = y_(r) − y_(3)`` (rank ``r``
+    of the distances; ``g_2 = 0`` where the runner-up and the third swap):
+
+        α_j ∝ y_j Σ_{r=1,2} g_r [j ∈ N̄(i_r)]
+
+    Where the winner and the runner-up swap both neighbourhoods are in, with the same gates, so
+    ``α`` — and ``u`` — is continuous in ``q`` (and affine in ``q̇``): no chattering across cell
+    boundaries. Activities are taken relative to the winner's (``exp(−(d² − d²_min)/2σ²)``), which
+    cancels in the normalisation and cannot underflow far from the map.
+    """
+    big_n = d2.shape[-1]
+    k = min(3, big_n)
+    near = d2.topk(k, dim=-1, largest=False)
+    y = torch.exp(-(d2 - near.values[:, :1]) / (2.0 * width**2))  # (B, N), 1 at the winner
+    y_near = torch.exp(-(near.values - near.values[:, :1]) / (2.0 * width**2))  # (B, k)
+    third = y_near[:, 2:3] if k == 3 else torch.zeros_like(y_near[:, :1])
+    gate = (y_near[:, :2] - third).clamp_min(0.0)  # (B, 2): soft winner and runner-up
+    gate[:, 0] += 1e-12  # a three-way tie (y_(1) = y_(3)) keeps the winner's neighbourhood in
+    top = near.indices[:, :2]
+    hood = adjacency[top] | torch.eye(big_n, dtype=torch.bool, device=d2.device)[top]  # (B, 2, N)
+    alpha = y * (gate.unsqueeze(-1) * hood.to(y.dtype)).sum(1)  # (B, N)
+    alpha = alpha / alpha.sum(-1, keepdim=True)  # > 0: the winner is in its own neighbourhood
+    m, n = p_mat.shape[1], p_mat.shape[2]
+    p_blend = (alpha @ p_mat.reshape(big_n, m * n)).reshape(-1, m, n)
+    return (p_blend @ qdot.unsqueeze(-1)).squeeze(-1) + (alpha.unsqueeze(-1) * offset).sum(1)
 
 
 def coverage(best_d2: Tensor, count: Tensor, width: float) -> Tensor:
