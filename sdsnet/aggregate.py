@@ -21,7 +21,7 @@ overrides differ only in ``seed``, read from each run's ``.hydra/overrides.yaml`
 worst phase-end |e| over the phases per state (%), the settle time of the first state relative to the
 ``exact_feedback`` case's (the largest ratio over the phases), the control's total variation
 ``control_tv`` relative to ``exact_feedback``'s (summed over phases and controls) and, for online
-learning runs, ``learning.network_error_rel`` and ``learning.sp_lambda_min`` — each as mean ± ci95
+learning runs, ``learning.network_error_rel``, ``sp_lambda_min``, ``wall_s``, ``control_steps`` — each as mean ± ci95
 over the seeds, in ``aggregate.json["cases"]`` and as a table in ``aggregate.md``.
 """
 
@@ -154,7 +154,7 @@ def case_rows(doc: dict) -> dict[str, float | None]:
             tv, tv_exact = m.get("control_tv"), exact.get("control_tv")
             if tv and tv_exact and None not in sum(tv, []) and None not in sum(tv_exact, []):
                 out[f"{case}.tv_ratio"] = _ratio(sum(sum(tv, [])), sum(sum(tv_exact, [])))
-    for key in ("network_error_rel", "sp_lambda_min"):
+    for key in ("network_error_rel", "sp_lambda_min", "wall_s", "control_steps"):
         if (doc.get("learning") or {}).get(key) is not None:
             out[f"learning.{key}"] = float(doc["learning"][key])
     return out

@@ -97,3 +97,47 @@ def test_script_writes_json_and_table(tmp_path):
     assert empty.returncode != 0 and "no metrics.json" in empty.stderr
     missing = subprocess.run([*script, str(tmp_path / "nothing")], capture_output=True, text=True)
     assert missing.returncode != 0 and "is not a folder" in missing.stderr
+
+
+def test_cases_summary_per_configuration(tmp_path):
+    """``--cases``: runs grouped by their overrides without ``seed``; worst |e| over phases, settle and
+    total-variation ratios against ``exact_feedback``, each as mean ± CI over the group's seeds."""
+    from sdsnet.aggregate import cases
+
+    for network in ("pda", "rbf"):
+        for k in range(3):
+            run = tmp_path / f"network={network},seed={k}"
+            (run / ".hydra").mkdir(parents=True)
+            (run / ".hydra" / "overrides.yaml").write_text(f"- seed={k}\n- network={network}\n- threads=1\n")
+            scale = 1.0 if network == "pda" else 10.0
+            doc = {
+                "runs": {
+                    "learned_feedback": {
+                        "phase_end_error_pct": [[0.1 * scale * (k + 1), -0.5], [-0.3 * scale, 0.2]],
+                        "settle_time_s": [[20.0, 1.0], [10.0 + k, 2.0]],
+                        "control_tv": [[0.2, 0.1], [0.1, 0.0]],
+                    },
+                    "exact_feedback": {
+                        "phase_end_error_pct": [[0.0, 0.0], [0.0, 0.0]],
+                        "settle_time_s": [[10.0, 1.0], [10.0, 1.0]],
+                        "control_tv": [[0.1, 0.1], [0.1, 0.1]],
+                    },
+                },
+                "learning": {"network_error_rel": 0.05 * (k + 1), "sp_lambda_min": -1.0},
+            }
+            (run / "metrics.json").write_text(json.dumps(doc))
+    groups = cases(tmp_path)
+    assert set(groups) == {"network=pda", "network=rbf"}  # seed and threads do not make a configuration
+    pda = groups["network=pda"]["metrics"]
+    assert groups["network=pda"]["n"] == 3
+    # worst |e_c1| over the phases: max(0.1 (k + 1), 0.3) = 0.3, 0.3, 0.3
+    assert pda["learned_feedback.worst_abs_e1_pct"]["mean"] == pytest.approx(0.3)
+    assert pda["learned_feedback.worst_abs_e2_pct"]["mean"] == pytest.approx(0.5)
+    assert pda["learned_feedback.settle_ratio"]["values"] == [2.0, 2.0, 2.0]  # 20 / 10 beats (10 + k) / 10
+    assert pda["learned_feedback.tv_ratio"]["mean"] == pytest.approx(0.4 / 0.4)
+    assert pda["learning.network_error_rel"]["mean"] == pytest.approx(0.1)
+    assert pda["learning.network_error_rel"]["ci95"] == pytest.approx(t975(2) * 0.05 / math.sqrt(3))
+    assert groups["network=rbf"]["metrics"]["learned_feedback.worst_abs_e1_pct"]["values"] == pytest.approx(
+        [3.0, 3.0, 3.0]
+    )
+    assert "exact_feedback.settle_ratio" not in pda  # the reference itself
