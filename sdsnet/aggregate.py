@@ -17,8 +17,8 @@ seed=0,1,2,3,4``; any depth), and writes
   ``--match`` substrings when given.
 
 ``--cases`` adds the tracking summary a paper's table needs, per group of runs (runs whose command-line
-overrides differ only in ``seed``, read from each run's ``.hydra/overrides.yaml``): for every case, the
-worst phase-end |e| over the phases per state (%), the settle time of the first state relative to the
+overrides differ only in ``seed`` or ``checkpoint``, read from each run's ``.hydra/overrides.yaml``):
+for every case, the worst phase-end |e| over the phases per state (%), the settle time of the first state relative to the
 ``exact_feedback`` case's (the largest ratio over the phases), the control's total variation
 ``control_tv`` relative to ``exact_feedback``'s (summed over phases and controls) and, for online
 learning runs, ``learning.network_error_rel``, ``sp_lambda_min``, ``wall_s``, ``control_steps`` — each as mean ± ci95
@@ -110,8 +110,12 @@ def aggregate(folder: Path) -> dict:
     return {"n": len(runs), "runs": [str(p.relative_to(folder)) for p in paths], "metrics": metrics}
 
 
-# overrides that do not make another configuration: the seed, and the switches Hydra's folder names leave out
-_NOT_A_CONFIGURATION = ("seed=", "hydra", "output.", "threads=", "experiment.train.progress=", "sim.compile=")
+# overrides that do not make another configuration: the seed, the switches Hydra's folder names leave out, and
+# the checkpoint (an evaluation sweep over the seeds' checkpoints of one configuration is one group: sweep the
+# checkpoints of different configurations into different folders)
+_NOT_A_CONFIGURATION = (
+    "seed=", "hydra", "output.", "threads=", "experiment.train.progress=", "sim.compile=", "checkpoint="
+)  # fmt: skip
 
 
 def group_of(run_dir: Path) -> str:
