@@ -18,8 +18,8 @@ seed=0,1,2,3,4``; any depth), and writes
 
 ``--cases`` adds the tracking summary a paper's table needs, per group of runs (runs whose command-line
 overrides differ only in ``seed`` or ``checkpoint``, read from each run's ``.hydra/overrides.yaml``):
-for every case, the worst phase-end |e| over the phases per state (%), the settle time of the first state relative to the
-``exact_feedback`` case's (the largest ratio over the phases), the control's total variation
+for every case, the worst phase-end |e| over the phases per state (%), the settle time of the first
+state relative to the ``exact_feedback`` case's (the largest ratio over the phases), the control's total variation
 ``control_tv`` relative to ``exact_feedback``'s (summed over phases and controls) and, for online
 learning runs, ``learning.network_error_rel``, ``sp_lambda_min``, ``wall_s``, ``control_steps`` — each as mean ± ci95
 over the seeds, in ``aggregate.json["cases"]`` and as a table in ``aggregate.md``.
