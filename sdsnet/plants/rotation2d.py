@@ -8,26 +8,10 @@ from collections.abc import Mapping, Sequence
 import torch
 from torch import Tensor
 
+from sdsnet.geometry import as_rects, grow_boxes, points_in_boxes
 from sdsnet.plants.base import ControlAffinePlant, ParamValue
 
-
-def as_rects(rects: Sequence[Sequence[float]] | Tensor | None, key: str) -> list[tuple[float, float, float, float]]:
-    """Validate a list of axis-aligned rectangles ``[x0, x1, y0, y1]`` (``x0 < x1``, ``y0 < y1``).
-
-    Raises ``ValueError`` naming ``key`` (the config key the rectangles come from).
-    """
-    if rects is None:
-        return []
-    out = []
-    for k, rect in enumerate(list(rects)):
-        values = [float(v) for v in rect]
-        if len(values) != 4:
-            raise ValueError(f"{key}[{k}]={values}: a rectangle is [x0, x1, y0, y1] (4 values)")
-        x0, x1, y0, y1 = values
-        if not all(math.isfinite(v) for v in values) or not (x0 < x1 and y0 < y1):
-            raise ValueError(f"{key}[{k}]={values}: needs finite values with x0 < x1 and y0 < y1")
-        out.append((x0, x1, y0, y1))
-    return out
+__all__ = ["Rotation2D", "as_rects"]  # as_rects: re-exported from sdsnet.geometry
 
 
 class Rotation2D(ControlAffinePlant):
@@ -110,12 +94,7 @@ class Rotation2D(ControlAffinePlant):
 
     def in_wall(self, q: Tensor) -> Tensor:
         """``(B,)`` bool: ``q: (B, 2)`` lies in (or on the border of) a wall."""
-        rects = self.walls_tensor(q)
-        if rects.shape[0] == 0:
-            return torch.zeros(q.shape[:-1], dtype=torch.bool, device=q.device)
-        x, y = q[..., 0:1], q[..., 1:2]
-        inside = (x >= rects[:, 0]) & (x <= rects[:, 1]) & (y >= rects[:, 2]) & (y <= rects[:, 3])
-        return inside.any(dim=-1)
+        return points_in_boxes(q, self.walls_tensor(q))
 
     def blocked(self, q: Tensor) -> Tensor:
         """``(B,)`` bool: ``q`` is in a wall, outside the open unit square, or not finite."""
@@ -155,15 +134,13 @@ class Rotation2D(ControlAffinePlant):
         with ``generator`` (CPU), returned in the plant's dtype and device.
         """
         rects = torch.tensor(self.walls + as_rects(extra_walls, "extra_walls"), dtype=self.dtype).reshape(-1, 4)
-        grown = rects + torch.tensor([-margin, margin, -margin, margin], dtype=self.dtype)
+        grown = grow_boxes(rects, margin)
         out = torch.empty(0, 2, dtype=self.dtype)
         for _ in range(1000):
             cand = margin + (1.0 - 2.0 * margin) * torch.rand(
                 max(2 * count, 16), 2, generator=generator, dtype=self.dtype
             )
-            x, y = cand[:, 0:1], cand[:, 1:2]
-            hit = (x >= grown[:, 0]) & (x <= grown[:, 1]) & (y >= grown[:, 2]) & (y <= grown[:, 3])
-            keep = ~hit.any(dim=-1) & (cand > 0).all(-1) & (cand < 1).all(-1)
+            keep = ~points_in_boxes(cand, grown) & (cand > 0).all(-1) & (cand < 1).all(-1)
             out = torch.cat((out, cand[keep]))
             if out.shape[0] >= count:
                 return out[:count].to(self.device)

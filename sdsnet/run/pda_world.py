@@ -1,7 +1,9 @@
 """The world of ``pda_obstacles`` (SPEC §3.7): start/target pairs, motor babbling, learning the PDA map
 from the babbling data, batched planning episodes, obstacle inhibition, the per-set summary and the
 figure. Pure functions of the plant, the map and the validated ``experiment`` settings
-(``sdsnet.run.pda_obstacles.Settings``); the experiment (``PdaObstacles``) runs them."""
+(``sdsnet.run.pda_obstacles.Settings``); the experiment (``PdaObstacles``) runs them. Also the
+batched episodes of ``pda_bioreactor`` (``run_pairs``, ``reach_summary``) and its figure
+(``bioreactor_plan_figure``)."""
 
 from __future__ import annotations
 
@@ -14,8 +16,13 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 from torch import Tensor
 
-from sdsnet.models.pda import PDAMap, segments_meet_boxes
+from sdsnet.control.controllers import Controller
+from sdsnet.geometry import points_in_boxes, segments_meet_boxes
+from sdsnet.integrators import substeps
+from sdsnet.models.pda import PDAMap
+from sdsnet.plants.base import ControlAffinePlant
 from sdsnet.plants.rotation2d import Rotation2D
+from sdsnet.run.metrics import clean_float
 
 if TYPE_CHECKING:
     from sdsnet.run.pda_obstacles import Settings
@@ -221,5 +228,132 @@ def obstacles_figure(network: PDAMap, inhibition_mode: str, panels: list[Panel])
         ax.set_xlabel("x")
         ax.set_ylabel("y")
     fig.suptitle(f"PDA map: {network.num_nodes} nodes, {network.num_edges()} GCs, inhibition={inhibition_mode}")
+    fig.tight_layout()
+    return fig
+
+
+# ------------------------------------------------------------------------------ pda_bioreactor
+def run_pairs(
+    plant: ControlAffinePlant,
+    controller: Controller,
+    start: Tensor,
+    target: Tensor,
+    region: Tensor,
+    time_limit_s: float,
+    reach_pct: float,
+    dt: float,
+    control_dt: float,
+    integrator: str,
+) -> dict[str, Tensor]:
+    """All pairs as one batched simulation: control every ``control_dt``, ``dt`` substeps, until reached.
+
+    ``start, target: (P, n)``; ``region (1, 2n)`` the forbidden box, checked at every substep. An element
+    stops when reached (``100 |q − q*|/scale < reach_pct`` in every state, checked at the control
+    instants), when it leaves the plant's domain or at ``time_limit_s`` (s). Returns ``reached``,
+    ``entered``, ``left_domain`` ``(P,)`` bool, ``time_s (P,)`` (the time reached, ``inf`` if not) and
+    ``path (T+1, P, n)`` (the states at the control instants).
+    """
+    n_sub = substeps(dt, control_dt)
+    scale = plant.error_scale(target).abs()
+    q = start.clone()
+    controller.reset(q)
+
+    def reached(x: Tensor) -> Tensor:
+        return (100.0 * (x - target).abs() / scale < reach_pct).all(dim=-1)
+
+    done = reached(q)
+    entered = points_in_boxes(q, region)
+    left = torch.zeros_like(done)
+    time_s = torch.where(done, torch.zeros_like(q[:, 0]), torch.full_like(q[:, 0], math.inf))
+    path = [q]
+    for k in range(round(time_limit_s / control_dt)):
+        running = ~(done | left)
+        if not bool(running.any()):
+            break
+        u = controller.act(q, target, active=running)
+        for _ in range(n_sub):
+            nxt = plant.advance(q, u, dt, 1, integrator)
+            q = torch.where(running.unsqueeze(-1), nxt, q)
+            entered |= running & points_in_boxes(q, region)
+        out = running & ~plant.in_domain(q)
+        left |= out
+        now = running & ~out & reached(q)
+        time_s = torch.where(now, torch.full_like(time_s, (k + 1) * control_dt), time_s)
+        done |= now
+        path.append(q)
+    return {"reached": done, "entered": entered, "left_domain": left, "time_s": time_s, "path": torch.stack(path)}
+
+
+def reach_summary(res: dict[str, Tensor], crossing: Tensor) -> dict[str, object]:
+    """``success_rate`` (reached, never in the region), ``success_rate_crossing`` (over the pairs whose
+    straight line crosses the region), ``forbidden_entries`` (pairs that entered it), ``reached``,
+    ``left_domain`` and ``median_time_to_target_s`` (over the pairs that reached the target)."""
+    ok = res["reached"] & ~res["entered"]
+    times = res["time_s"][res["reached"]]
+    return {
+        "success_rate": clean_float(float(ok.double().mean())),
+        "success_rate_crossing": clean_float(float(ok[crossing].double().mean())) if bool(crossing.any()) else None,
+        "forbidden_entries": int(res["entered"].sum()),
+        "reached": int(res["reached"].sum()),
+        "left_domain": int(res["left_domain"].sum()),
+        "median_time_to_target_s": clean_float(float(times.median())) if times.numel() else None,
+    }
+
+
+def bioreactor_plan_figure(
+    network: PDAMap,
+    region: list[float],
+    inhibited: Tensor,
+    start: Tensor,
+    target: Tensor,
+    results: dict[str, dict[str, Tensor]],
+    crossing: Tensor,
+    count: int,
+    state_names: tuple[str, ...],
+    readout: str,
+) -> Figure:
+    """``pda_bioreactor``: one panel per controller (``results``: name -> ``run_pairs`` output) with the
+    map's GDL nodes and GCs (inhibited ones red), the forbidden ``region`` and the trajectories of
+    ``count`` pairs (crossing pairs first; green: reached without entering the region, red: failed)."""
+    fig = Figure(figsize=(5.2 * len(results), 5.4))
+    nodes = network.nodes_q().detach().cpu()
+    adj = torch.triu(network.adjacency.cpu(), diagonal=1)
+    ii, jj = adj.nonzero(as_tuple=True)
+    segments = torch.stack((nodes[ii], nodes[jj]), dim=1).numpy()
+    bad = inhibited.cpu()[ii, jj].numpy()
+    order = torch.cat((crossing.nonzero().squeeze(-1), (~crossing).nonzero().squeeze(-1))).cpu()[:count]
+    shown = [start.detach().cpu(), target.detach().cpu()]
+    shown += [res["path"].detach().cpu()[:, order].reshape(-1, start.shape[-1]) for res in results.values()]
+    ends = torch.cat(shown)
+    ends = ends[torch.isfinite(ends).all(dim=-1)]
+    span = ends.max(0).values - ends.min(0).values
+    lo, hi = ends.min(0).values - 0.05 * span, ends.max(0).values + 0.05 * span
+    x0, x1, y0, y1 = region
+    titles = {"action": "planner, CC action", "velocity": "planner, p(q, v_plan)", "proportional": "v = λ(q* − q)"}
+    for k, (name, res) in enumerate(results.items()):
+        ax = fig.add_subplot(1, len(results), k + 1)
+        ax.add_collection(LineCollection(segments[~bad], colors="0.78", linewidths=0.6, zorder=1))
+        ax.add_collection(LineCollection(segments[bad], colors="tab:red", linewidths=1.2, zorder=1))
+        ax.scatter(nodes[:, 0], nodes[:, 1], s=6, color="0.4", zorder=2)
+        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, color="0.2", alpha=0.5, zorder=3))
+        path = res["path"].detach().cpu()
+        ok = (res["reached"] & ~res["entered"]).cpu()
+        for p in order.tolist():
+            colour = "tab:green" if bool(ok[p]) else "tab:red"
+            ax.plot(path[:, p, 0], path[:, p, 1], color=colour, lw=0.9, alpha=0.8, zorder=4)
+            ax.plot(float(start[p, 0]), float(start[p, 1]), "o", ms=3, color="tab:blue", zorder=5)
+            ax.plot(float(target[p, 0]), float(target[p, 1]), "x", ms=4, color="k", zorder=5)
+        rate = float(ok.double().mean())
+        entered = int(res["entered"].sum())
+        mark = " (headline)" if name == readout else ""
+        ax.set_title(f"{titles.get(name, name)}{mark}\nsuccess {100 * rate:.0f} %, {entered} entered the region")
+        ax.set_xlim(float(lo[0]), float(hi[0]))
+        ax.set_ylim(float(lo[1]), float(hi[1]))
+        ax.set_xlabel(state_names[0])
+        ax.set_ylabel(state_names[1])
+    fig.suptitle(
+        f"PDA map on the bioreactor: {network.num_nodes} nodes, {network.num_edges()} GCs, "
+        f"{int(inhibited.sum()) // 2} inhibited by the forbidden region"
+    )
     fig.tight_layout()
     return fig

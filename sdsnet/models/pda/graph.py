@@ -7,15 +7,17 @@ with ``age (N, N)`` counting the winner's steps since each edge was last refresh
 obstacle is signalled, without retraining, by *inhibiting* GCs
 (``inhibited (N, N)`` bool, e.g. those ``crossing_edges`` finds) or *blocking* nodes (``blocked
 (N,)`` bool: all their GCs); ``conductance`` is what is left to carry the diffusion.
+The box geometry (segments meeting boxes) is in ``sdsnet.geometry``.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import torch
 from torch import Tensor
+
+from sdsnet.geometry import segments_meet_boxes  # box geometry lives in sdsnet.geometry
 
 
 def connect_winners(adj: Tensor, age: Tensor, winner: int, runner_up: int, max_age: float) -> bool:
@@ -135,26 +137,6 @@ def components(g: Tensor) -> Tensor:
     return lab
 
 
-def segments_meet_boxes(p0: Tensor, p1: Tensor, boxes: Tensor) -> Tensor:
-    """``(E,)`` bool: segment ``p0[e] p1[e]`` (``(E, n)`` each) meets one of the closed ``boxes (K, 2n)``.
-
-    Boxes are ``[lo_1, hi_1, lo_2, hi_2, ...]``; the slab method, exact for axis-aligned boxes.
-    """
-    if boxes.shape[0] == 0 or p0.shape[0] == 0:
-        return torch.zeros(p0.shape[0], dtype=torch.bool, device=p0.device)
-    p = p0.unsqueeze(1)  # (E, 1, n)
-    d = (p1 - p0).unsqueeze(1)
-    lo, hi = boxes[:, 0::2].unsqueeze(0), boxes[:, 1::2].unsqueeze(0)  # (1, K, n)
-    parallel = d == 0
-    safe = torch.where(parallel, torch.ones_like(d), d)
-    t1, t2 = (lo - p) / safe, (hi - p) / safe
-    inf = torch.full_like(t1, float("inf"))
-    t_in = torch.where(parallel, -inf, torch.minimum(t1, t2)).max(dim=-1).values.clamp(min=0.0)
-    t_out = torch.where(parallel, inf, torch.maximum(t1, t2)).min(dim=-1).values.clamp(max=1.0)
-    slab = (~parallel | ((p >= lo) & (p <= hi))).all(dim=-1)
-    return ((t_in <= t_out) & slab).any(dim=-1)
-
-
 def crossing_edges(nodes_q: Tensor, adjacency: Tensor, boxes: Tensor) -> Tensor:
     """``(N, N)`` bool: GCs whose segment ``w_i w_j`` (nodes ``(N, n)``) meets one of ``boxes (K, 2n)``."""
     out = torch.zeros_like(adjacency)
@@ -165,18 +147,6 @@ def crossing_edges(nodes_q: Tensor, adjacency: Tensor, boxes: Tensor) -> Tensor:
     out[ii[hit], jj[hit]] = True
     out[jj[hit], ii[hit]] = True
     return out
-
-
-def box_points(box: Tensor, span: Tensor, resolution: float) -> Tensor:
-    """A regular grid over ``box (2n,)`` with spacing about ``resolution · span`` (at most 400 points
-    per side, at least 2): ``(K, n)``, to find the nodes whose Voronoi cell meets the box."""
-    n = span.shape[0]
-    axes = []
-    for k in range(n):
-        lo, hi = float(box[2 * k]), float(box[2 * k + 1])
-        count = int(min(400, max(2, math.ceil((hi - lo) / (resolution * float(span[k]))) + 1)))
-        axes.append(torch.linspace(lo, hi, count, dtype=box.dtype, device=box.device))
-    return torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, n)
 
 
 # --------------------------------------------------------------------------------------------- node indices

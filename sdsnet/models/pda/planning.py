@@ -1,8 +1,9 @@
 """The PDA map's second read-out and its obstacle input: the planner's methods of ``PDAMap``.
 
 A mixin over the map's buffers (``adjacency``, ``prototypes``, ``cc_count``, ``cc_action``,
-``edge_time``, ``region_low/high``) and methods (``winner``, ``nodes_q``, ``forward``); the
-algorithms are in ``planner`` (diffusion field, interneurons, action) and ``graph``.
+``edge_time``, ``region_low/high``) and methods (``winner``, ``_sqdist``, ``_x``, ``nodes_q``,
+``forward``); the algorithms are in ``planner`` (diffusion field, interneurons, action, the ``Plan``
+and the planner's velocity for a plant with drift) and ``graph``; the box geometry in ``sdsnet.geometry``.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
+from sdsnet.geometry import box_points
 from sdsnet.models.pda import graph, planner
 
 
@@ -78,6 +80,54 @@ class PlanningMixin:
             mode=mode,
         )
 
+    # ------------------------------------------------------------------ plans for a plant with drift
+    def winner_among(self, q: Tensor, allowed: Tensor) -> Tensor:
+        """The nearest node to ``q: (B, n)`` among the ``allowed`` ones (``(N,)`` or ``(B, N)`` bool): ``(B,)`` long."""
+        d2 = self._sqdist(self._x(q))
+        return torch.where(allowed.to(device=d2.device), d2, torch.full_like(d2, float("inf"))).argmin(dim=-1)
+
+    def make_plan(
+        self,
+        start_q: Tensor,
+        target_q: Tensor,
+        inhibited: Tensor | None = None,
+        blocked_nodes: Tensor | None = None,
+        method: str = "solve",
+    ) -> planner.Plan:
+        """One diffusion field per start/target pair ``start_q, target_q: (P, n)``, computed once (SPEC §3.4).
+
+        The sink is the node nearest the target among those with a conducting GC, the source the node
+        nearest the start among those connected to the sink; the plan's ``members`` are the nodes of the
+        sink's component (see ``planner.Plan``). ``inhibited``, ``blocked_nodes``: as ``diffusion_field``.
+        """
+        g = self.conductance(inhibited, blocked_nodes)
+        lab = graph.components(g)
+        connected = g.any(dim=1)
+        if not bool(connected.any()):  # no GC conducts: every node is its own plan
+            connected = torch.ones_like(connected)
+        sink = self.winner_among(target_q, connected)
+        members = lab.unsqueeze(0) == lab[sink].unsqueeze(1)  # (P, N)
+        source = self.winner_among(start_q, members)
+        field = planner.diffusion_field(g, source, sink, self.prototypes.dtype, method)
+        return planner.Plan(field, source, sink, g, members, inhibited, blocked_nodes)
+
+    def plan_command(
+        self, q: Tensor, q_star: Tensor, plan: planner.Plan, field_gain: float | Tensor
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """What the plan asks at states ``q: (B, n)`` (``B = P``, one plan each) with set-points ``q_star (B, n)``.
+
+        The current node ``i`` is the nearest of the plan's members; its interneurons ``e_ij`` give
+        ``v_plan (B, n)`` (``planner.planned_velocity``, gain ``field_gain`` λ) and the CCs' action
+        ``u_cc (B, m)`` with ``has_cc (B,)`` (``planner.planned_action``); ``at_sink (B,)``: ``i`` is the
+        sink node (where ``v_plan = λ (q* − q)``). Returns ``(v_plan, u_cc, has_cc, at_sink)``.
+        """
+        i = self.winner_among(q, plan.members)
+        e = planner.downhill(plan.field.to(self.prototypes.dtype), i, plan.g)
+        at_sink = i == plan.sink
+        v_plan = planner.planned_velocity(e, i, at_sink, self.nodes_q(), q.to(e.dtype), q_star.to(e.dtype), field_gain)
+        u_cc, has_cc = planner.planned_action(e, i, self.cc_count, self.cc_action)
+        return v_plan, u_cc, has_cc & ~at_sink, at_sink
+
     # ------------------------------------------------------------------ obstacles
     def edges_crossing(self, rects: Sequence[Sequence[float]] | Tensor) -> Tensor:
         """``(N, N)`` bool: GCs whose segment ``w_i w_j`` (``q`` units) meets a box.
@@ -99,5 +149,5 @@ class PlanningMixin:
         hit = torch.zeros(self.num_nodes, dtype=torch.bool, device=dev)
         span = self.region_high.to(dtype) - self.region_low.to(dtype)
         for box in boxes:
-            hit[self.winner(graph.box_points(box, span, resolution))] = True
+            hit[self.winner(box_points(box, span, resolution))] = True
         return hit
