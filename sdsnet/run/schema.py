@@ -22,6 +22,7 @@ MODULES = (
     "sdsnet.run.gain_study",
     "sdsnet.run.noise_study",
     "sdsnet.run.pda_obstacles",
+    "sdsnet.run.pda_bioreactor",
     "sdsnet.run.param_efficiency",
 )
 

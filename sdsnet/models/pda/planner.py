@@ -8,6 +8,7 @@ current node's GCs then point downhill, towards the target, and drive the contro
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor
@@ -84,6 +85,76 @@ def diffusion_field(
     return a[0] if single else a
 
 
+@dataclass(frozen=True)
+class Plan:
+    """One diffusion field per plan, with what the obstacles took out of it (SPEC §3.4).
+
+    ``field (P, N)``: ``a = 1`` at ``source (P,)``, ``0`` at ``sink (P,)``, harmonic elsewhere on the
+    conducting GCs ``g (N, N)`` bool (neither ``inhibited (N, N)`` nor of ``blocked (N,)`` nodes);
+    ``members (P, N)`` bool: the nodes connected to the plan's sink through ``g`` — the only ones that
+    compete for the current node (a node whose GCs are all inhibited takes no part in the plan: its
+    cell is shared out among its neighbours).
+    """
+
+    field: Tensor
+    source: Tensor
+    sink: Tensor
+    g: Tensor
+    members: Tensor
+    inhibited: Tensor | None = None
+    blocked: Tensor | None = None
+
+
+def downhill(field: Tensor, winner: Tensor, g: Tensor) -> Tensor:
+    """The interneurons of the winners' GCs, ``e_ij = g_ij [a_i − a_j]₊`` for ``i = winner (B,)``, under
+    ``field (B, N)`` and the conducting GCs ``g (N, N)``: ``(B, N)`` (row ``b``: ``e_{i_b j}`` for every ``j``)."""
+    return (field.gather(1, winner.unsqueeze(-1)) - field).clamp(min=0.0) * g[winner].to(field.dtype)
+
+
+def planned_velocity(
+    e: Tensor,
+    winner: Tensor,
+    at_sink: Tensor,
+    nodes_q: Tensor,
+    q: Tensor,
+    q_star: Tensor,
+    field_gain: float | Tensor,
+) -> Tensor:
+    """The planner's desired velocity ``v_plan: (B, n)`` for a plant with drift (SPEC §3.5).
+
+    ``e (B, N)``: the winner's interneurons (``downhill``), ``at_sink (B,)`` bool: the winner is the
+    plan's sink node, ``nodes_q (N, n)`` the prototypes ``w_j`` (``q`` units), ``q, q_star (B, n)``,
+    ``field_gain`` λ (1/s, a scalar or ``(B, 1)``):
+
+    * along the field: ``v = λ Σ_j e_ij (w_j − w_i) / Σ_j e_ij``, the interneuron-weighted mean of the
+      winner's downhill edges (SPEC §3.5, "desired velocity implied"), constant over the cell, so the
+      plant leaves it (aiming at a point, ``λ (Σ_j e_ij w_j / Σ_j e_ij − q)``, has a fixed point inside
+      the cell wherever that mean of the downhill neighbours lies in it);
+    * in the sink node's cell: ``v = λ (q* − q)``, the proportional field to the set-point itself;
+    * no downhill GC (a plateau, a node cut off from the sink): ``v = 0`` (hold where it is).
+
+    ``winner (B,)`` is the node ``i`` each row's ``e`` belongs to.
+    """
+    total = e.sum(-1, keepdim=True)
+    mean_edge = (e @ nodes_q) / total.clamp(min=torch.finfo(e.dtype).tiny) - nodes_q[winner]
+    v_path = torch.where(total > 0, field_gain * mean_edge, torch.zeros_like(q))
+    return torch.where(at_sink.unsqueeze(-1), field_gain * (q_star - q), v_path)
+
+
+def planned_action(e: Tensor, winner: Tensor, edges_count: Tensor, edges_action: Tensor) -> tuple[Tensor, Tensor]:
+    """The control connections of the active interneurons: ``u = Σ_j e_ij W_ij / Σ_j e_ij`` (SPEC §3.5).
+
+    ``e (B, N)`` the winner's interneurons (``downhill``), ``winner (B,)``, ``edges_count (N, N)`` the
+    samples behind each CC, ``edges_action (N, N, m)`` the CCs ``W_ij``; only GCs with data count.
+    Returns ``u (B, m)`` and ``(B,)`` bool: a downhill GC with data exists (else ``u = 0``).
+    """
+    e_data = e * (edges_count[winner] > 0).to(e.dtype)
+    total = e_data.sum(-1, keepdim=True)
+    u = (e_data.unsqueeze(-1) * edges_action[winner].to(e.dtype)).sum(1) / total.clamp(min=torch.finfo(e.dtype).tiny)
+    has = total.squeeze(-1) > 0
+    return torch.where(has.unsqueeze(-1), u, torch.zeros_like(u)), has
+
+
 def interneurons(field: Tensor, g: Tensor) -> Tensor:
     """INL activities ``e_ij = g_ij [a_i − a_j]₊`` for a field ``(N,)`` or ``(P, N)``: ``(..., N, N)``."""
     return (field.unsqueeze(-1) - field.unsqueeze(-2)).clamp(min=0.0) * g.to(field.dtype)
@@ -121,8 +192,7 @@ def plan_action(
     if field.shape != (batch, big_n):
         raise ValueError(f"plan_action: field must be (N,) or (B, N) = ({batch}, {big_n})")
     i = winner
-    g = g[i]
-    e = (field.gather(1, i.unsqueeze(-1)) - field).clamp(min=0.0) * g.to(dtype)  # (B, N)
+    e = downhill(field, i, g)  # (B, N)
     total = e.sum(-1, keepdim=True)
     tiny = torch.finfo(dtype).tiny
     if mode == "action":
