@@ -18,7 +18,8 @@ seed=0,1,2,3,4``; any depth), and writes
 
 ``--cases`` adds the tracking summary a paper's table needs, per group of runs (runs whose command-line
 overrides differ only in ``seed`` or ``checkpoint``, read from each run's ``.hydra/overrides.yaml``):
-for every case, the worst phase-end |e| over the phases per state (%), the settle time of the first
+for every case, whether it diverged (its mean: the share of seeds), the worst phase-end |e| over the
+phases per state (%; a diverged run has none), the settle time of the first
 state relative to the ``exact_feedback`` case's (the largest ratio over the phases), the control's total variation
 ``control_tv`` relative to ``exact_feedback``'s (summed over phases and controls) and, for online
 learning runs, ``learning.network_error_rel``, ``sp_lambda_min``, ``wall_s``, ``control_steps`` — each as mean ± ci95
@@ -149,6 +150,8 @@ def case_rows(doc: dict) -> dict[str, float | None]:
             continue
         for state in range(len(errors[0])):
             out[f"{case}.worst_abs_e{state + 1}_pct"] = _worst(errors, state)
+        if m.get("diverged") is not None:
+            out[f"{case}.diverged"] = float(m["diverged"])  # its mean over seeds: the share of runs that diverged
         if exact is not None and case != "exact_feedback":
             settles = [
                 _ratio(p[0], e[0]) if p[0] is not None else None
