@@ -46,3 +46,18 @@ def test_command_line_wins_over_the_smoke_budget(tmp_path):
     from omegaconf import OmegaConf
 
     assert OmegaConf.load(tmp_path / "config.yaml").experiment.phase_s == 10.0  # not the smoke 5.0
+
+
+def test_evaluate_refuses_a_variant_without_experiment(tmp_path):
+    """Without ``experiment=`` an evaluation re-runs the checkpoint's own protocol: a ``variant=`` (which
+    changes the plant or the protocol) would be silently dropped, so it is an error naming both."""
+    proc = _train("experiment=fig3", "debug=smoke", f"hydra.run.dir={tmp_path / 'run'}", "output.tensorboard=false")
+    assert proc.returncode == 0, proc.stderr
+    ev = subprocess.run(
+        [sys.executable, "scripts/evaluate.py", f"checkpoint={tmp_path / 'run' / 'checkpoint.pt'}",
+         "variant=setpoints_a", f"hydra.run.dir={tmp_path / 'ev'}"],
+        cwd=REPO, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert ev.returncode == 2, ev.stderr
+    assert "choosing variant=... for an evaluation needs experiment=... too" in ev.stderr
+    assert "Traceback" not in ev.stderr

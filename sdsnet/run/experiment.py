@@ -237,7 +237,7 @@ def _with_checkpoint_protocol(cfg: DictConfig, saved: dict) -> DictConfig:
     keys = {o.key_or_group for o in overrides}
     if "experiment" in keys:
         return cfg
-    groups = [o.key_or_group for o in overrides if o.key_or_group in PROTOCOL_GROUPS[1:]]
+    groups = [o.key_or_group for o in overrides if o.key_or_group in (*PROTOCOL_GROUPS[1:], "variant")]
     if groups:
         raise ValueError(f"choosing {groups[0]}=... for an evaluation needs experiment=... too")
     merged = cfg.copy()
