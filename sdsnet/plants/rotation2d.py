@@ -11,7 +11,7 @@ from torch import Tensor
 from sdsnet.geometry import as_rects, grow_boxes, points_in_boxes
 from sdsnet.plants.base import ControlAffinePlant, ParamValue
 
-__all__ = ["Rotation2D", "as_rects"]  # as_rects: re-exported from sdsnet.geometry
+__all__ = ["Rotation2D"]
 
 
 class Rotation2D(ControlAffinePlant):

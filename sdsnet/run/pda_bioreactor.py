@@ -50,12 +50,12 @@ from sdsnet.run.builders import (
     make_network,
     runtime,
 )
+from sdsnet.run.checks import check_bool, check_choice, check_float, check_int, is_subclass_path
 from sdsnet.run.context import RunContext, stream_generator
 from sdsnet.run.experiment import Experiment
 from sdsnet.run.learning import OnlineLearner, TrainSettings
 from sdsnet.run.metrics import clean_float
 from sdsnet.run.online import budget_kwargs
-from sdsnet.run.pda_obstacles import _bool, _choice, _float, _int, _is_subclass  # the PDA experiments' checks
 from sdsnet.run.pda_world import bioreactor_plan_figure, reach_summary, run_pairs
 
 log = logging.getLogger("sdsnet")
@@ -106,19 +106,19 @@ class Settings:
         return cls(
             name=str(exp.get("name")),
             train=TrainSettings.from_cfg(exp.train, plant),
-            pairs=_int(exp, "pairs", 1),
+            pairs=check_int(exp, "pairs", 1),
             pair_low=low,
             pair_high=high,
             region=region,
-            margin=_float(exp, "margin", 0.0, 1.0, low_open=False),
-            min_distance=_float(exp, "min_distance", 0.0, 1.0, low_open=False),
-            inhibit_margin=_float(exp, "inhibit_margin", 0.0, 1.0, low_open=False),
-            time_limit_s=_float(exp, "time_limit_s", 0.0),
-            reach_pct=_float(exp, "reach_pct", 0.0, 100.0),
-            field_gain=None if field_gain is None else _float(exp, "field_gain", 0.0),
-            readout=_choice(exp, "readout", PLAN_MODES),
-            perturbed=_bool(exp, "perturbed"),
-            trajectories=_int(exp, "trajectories", 0),
+            margin=check_float(exp, "margin", 0.0, 1.0, low_open=False),
+            min_distance=check_float(exp, "min_distance", 0.0, 1.0, low_open=False),
+            inhibit_margin=check_float(exp, "inhibit_margin", 0.0, 1.0, low_open=False),
+            time_limit_s=check_float(exp, "time_limit_s", 0.0),
+            reach_pct=check_float(exp, "reach_pct", 0.0, 100.0),
+            field_gain=None if field_gain is None else check_float(exp, "field_gain", 0.0),
+            readout=check_choice(exp, "readout", PLAN_MODES),
+            perturbed=check_bool(exp, "perturbed"),
+            trajectories=check_int(exp, "trajectories", 0),
         )
 
 
@@ -229,7 +229,7 @@ class PdaBioreactor(Experiment):
             raise ValueError(f"sim.measurement_noise={noise}: pda_bioreactor measures q exactly (allowed: 0)")
         self.network_kwargs = budget_kwargs(cfg.network, s.train, float(cfg.sim.control_dt))
         if network is None:
-            if not _is_subclass(cfg.network._target_, PDAMap) or not is_learned(cfg.network):
+            if not is_subclass_path(cfg.network._target_, PDAMap) or not is_learned(cfg.network):
                 raise ValueError(f"network={cfg.network._target_}: pda_bioreactor needs network=pda (a PDA map)")
             region = (s.train.region_low, s.train.region_high)
             network = make_network(cfg.network, nominal, perturbation, region, **self.network_kwargs)

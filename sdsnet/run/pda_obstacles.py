@@ -18,19 +18,19 @@ episodes with a saved map, without babbling. The world's pieces are in ``sdsnet.
 from __future__ import annotations
 
 import logging
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import torch
-from hydra.utils import get_class
 from omegaconf import MISSING, DictConfig, OmegaConf
 
+from sdsnet.geometry import as_rects
 from sdsnet.models.base import InverseModel
 from sdsnet.models.pda import PLAN_MODES, PDAMap
-from sdsnet.plants.rotation2d import Rotation2D, as_rects
+from sdsnet.plants.rotation2d import Rotation2D
 from sdsnet.run.builders import instantiate_checked, runtime
+from sdsnet.run.checks import check_bool, check_choice, check_float, check_int, is_subclass_path
 from sdsnet.run.context import RunContext
 from sdsnet.run.experiment import Experiment
 from sdsnet.run.pda_world import (
@@ -83,55 +83,32 @@ class Settings:
         """Check every ``experiment`` value before anything is learnt (``ValueError`` naming the key)."""
         return cls(
             name=str(exp.get("name")),
-            babbling_steps=_int(exp, "babbling_steps", 1),
-            babblers=_int(exp, "babblers", 1),
-            tau=_float(exp, "tau", 0.0),
-            substeps=_int(exp, "substeps", 1),
-            action_scale=_float(exp, "action_scale", 0.0),
+            babbling_steps=check_int(exp, "babbling_steps", 1),
+            babblers=check_int(exp, "babblers", 1),
+            tau=check_float(exp, "tau", 0.0),
+            substeps=check_int(exp, "substeps", 1),
+            action_scale=check_float(exp, "action_scale", 0.0),
             walls=_rects(exp, "walls"),
             new_obstacle=_rects(exp, "new_obstacle"),
-            pairs=_int(exp, "pairs", 1),
-            opposite_fraction=_float(exp, "opposite_fraction", 0.0, 1.0, low_open=False),
-            margin=_float(exp, "margin", 0.0, 0.25, low_open=False),
-            min_distance=_float(exp, "min_distance", 0.0, 1.0, low_open=False),
-            max_steps=_int(exp, "max_steps", 1),
-            step_s=_float(exp, "step_s", 0.0),
-            reach_radius=_float(exp, "reach_radius", 0.0, 1.0, low_open=False),
-            inhibition=_choice(exp, "inhibition", INHIBITION_MODES),
-            readout=_choice(exp, "readout", PLAN_MODES),
-            reset_on_contact=_bool(exp, "reset_on_contact"),
+            pairs=check_int(exp, "pairs", 1),
+            opposite_fraction=check_float(exp, "opposite_fraction", 0.0, 1.0, low_open=False),
+            margin=check_float(exp, "margin", 0.0, 0.25, low_open=False),
+            min_distance=check_float(exp, "min_distance", 0.0, 1.0, low_open=False),
+            max_steps=check_int(exp, "max_steps", 1),
+            step_s=check_float(exp, "step_s", 0.0),
+            reach_radius=check_float(exp, "reach_radius", 0.0, 1.0, low_open=False),
+            inhibition=check_choice(exp, "inhibition", INHIBITION_MODES),
+            readout=check_choice(exp, "readout", PLAN_MODES),
+            reset_on_contact=check_bool(exp, "reset_on_contact"),
         )
 
 
-def _int(exp: DictConfig, key: str, low: int) -> int:
-    value = exp.get(key)
-    if isinstance(value, bool) or not isinstance(value, int) or value < low:
-        raise ValueError(f"experiment.{key}={value!r} must be an integer >= {low}")
-    return int(value)
 
 
-def _float(exp: DictConfig, key: str, low: float, high: float = math.inf, low_open: bool = True) -> float:
-    value = exp.get(key)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
-        raise ValueError(f"experiment.{key}={value!r} must be a finite number")
-    v = float(value)
-    if (v <= low if low_open else v < low) or v > high:
-        raise ValueError(f"experiment.{key}={v} must be in {'(' if low_open else '['}{low}, {high}]")
-    return v
 
 
-def _bool(exp: DictConfig, key: str) -> bool:
-    value = exp.get(key)
-    if not isinstance(value, bool):
-        raise ValueError(f"experiment.{key}={value!r} must be true or false")
-    return value
 
 
-def _choice(exp: DictConfig, key: str, allowed: tuple[str, ...]) -> str:
-    value = exp.get(key)
-    if value not in allowed:
-        raise ValueError(f"experiment.{key}={value!r} is not known; allowed: {list(allowed)}")
-    return str(value)
 
 
 def _rects(exp: DictConfig, key: str) -> list[Rect]:
@@ -150,13 +127,6 @@ def _rects(exp: DictConfig, key: str) -> list[Rect]:
     return rects
 
 
-def _is_subclass(target: object, base: type) -> bool:
-    """Whether the class path ``target`` names a subclass of ``base`` (``False`` if it cannot be imported)."""
-    try:
-        cls = get_class(str(target))
-    except Exception:  # noqa: BLE001 - hydra raises several types for a bad path
-        return False
-    return isinstance(cls, type) and issubclass(cls, base)
 
 
 class PdaObstacles(Experiment):
@@ -170,12 +140,12 @@ class PdaObstacles(Experiment):
         super().__init__(cfg, network)
         self.settings = s = Settings.from_cfg(cfg.experiment)
         device, dtype = runtime(cfg)
-        if not _is_subclass(cfg.plant._target_, Rotation2D):
+        if not is_subclass_path(cfg.plant._target_, Rotation2D):
             raise ValueError(f"plant={cfg.plant._target_}: pda_obstacles needs plant=rotation2d (walls, move)")
         plant = instantiate_checked(cfg.plant, "plant", dtype=dtype, device=device, walls=s.walls)
         self.network_kwargs: dict[str, Any] = {}  # constructor arguments beyond the config (for the checkpoint)
         if network is None:
-            if not _is_subclass(cfg.network._target_, PDAMap):
+            if not is_subclass_path(cfg.network._target_, PDAMap):
                 raise ValueError(f"network={cfg.network._target_}: pda_obstacles needs network=pda")
             if "anneal_steps" in cfg.network and cfg.network.anneal_steps is None:
                 self.network_kwargs["anneal_steps"] = s.babbling_steps

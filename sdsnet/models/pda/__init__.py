@@ -18,8 +18,8 @@ Two read-outs: ``forward(q, q̇)`` blends local affine inverses ``u = P_i q̇ + 
 SDS); ``diffusion_field`` + ``plan_action`` is the planner of SPEC §3.4–§3.5 (``planner``).
 """
 
+from sdsnet.geometry import segments_meet_boxes
 from sdsnet.models.pda.gdl import GDL_KINDS, GNGSettings, NeuralGasSchedule
-from sdsnet.models.pda.graph import segments_meet_boxes
 from sdsnet.models.pda.hebbian import Connections, running_mean
 from sdsnet.models.pda.map import NODE_BUFFERS, PDAMap
 from sdsnet.models.pda.planner import FIELD_METHODS, PLAN_MODES

@@ -17,7 +17,7 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
-from sdsnet.geometry import segments_meet_boxes  # box geometry lives in sdsnet.geometry
+from sdsnet.geometry import segments_meet_boxes
 
 
 def connect_winners(adj: Tensor, age: Tensor, winner: int, runner_up: int, max_age: float) -> bool:

@@ -1,0 +1,53 @@
+"""Range checks of an experiment's plain keys: a ``ValueError`` naming ``experiment.<key>``, the value
+and the allowed range, raised before any work starts (the PDA experiments' settings)."""
+
+from __future__ import annotations
+
+import math
+
+from hydra.utils import get_class
+from omegaconf import DictConfig
+
+
+def check_int(exp: DictConfig, key: str, low: int) -> int:
+    """``experiment.<key>`` as an integer ``>= low`` (``ValueError`` naming the key and the value)."""
+    value = exp.get(key)
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ValueError(f"experiment.{key}={value!r} must be an integer >= {low}")
+    return int(value)
+
+
+def check_float(exp: DictConfig, key: str, low: float, high: float = math.inf, low_open: bool = True) -> float:
+    """``experiment.<key>`` as a finite number in ``(low, high]`` (``[low, high]`` unless ``low_open``)."""
+    value = exp.get(key)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
+        raise ValueError(f"experiment.{key}={value!r} must be a finite number")
+    v = float(value)
+    if (v <= low if low_open else v < low) or v > high:
+        raise ValueError(f"experiment.{key}={v} must be in {'(' if low_open else '['}{low}, {high}]")
+    return v
+
+
+def check_bool(exp: DictConfig, key: str) -> bool:
+    """``experiment.<key>`` as ``true`` / ``false``."""
+    value = exp.get(key)
+    if not isinstance(value, bool):
+        raise ValueError(f"experiment.{key}={value!r} must be true or false")
+    return value
+
+
+def check_choice(exp: DictConfig, key: str, allowed: tuple[str, ...]) -> str:
+    """``experiment.<key>`` as one of ``allowed``."""
+    value = exp.get(key)
+    if value not in allowed:
+        raise ValueError(f"experiment.{key}={value!r} is not known; allowed: {list(allowed)}")
+    return str(value)
+
+
+def is_subclass_path(target: object, base: type) -> bool:
+    """Whether the class path ``target`` names a subclass of ``base`` (``False`` if it cannot be imported)."""
+    try:
+        cls = get_class(str(target))
+    except Exception:  # noqa: BLE001 - hydra raises several types for a bad path
+        return False
+    return isinstance(cls, type) and issubclass(cls, base)
