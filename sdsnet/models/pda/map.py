@@ -143,7 +143,7 @@ class PDAMap(PlanningMixin, LearnedInverse):
         self.register_buffer("node_corr", torch.zeros(start, d, d, dtype=dtype))
         self.register_buffer("node_cross", torch.zeros(start, d, m, dtype=dtype))
         self.register_buffer("gdl_steps", torch.zeros((), dtype=torch.long))
-        self._fit: tuple[Tensor, Tensor, Tensor | None] | None = None
+        self._fit: Tensor | None = None
 
     # ------------------------------------------------------------------ GDL: nodes and competition
     @property
@@ -364,11 +364,10 @@ class PDAMap(PlanningMixin, LearnedInverse):
         return {"associated": ok.sum().to(dtype) / counted}
 
     # ------------------------------------------------------------------ read-out 1: local affine inverse
-    def _fitted(self) -> tuple[Tensor, Tensor, Tensor | None]:
-        """``P (N, m, n)``, ``s (N, m)`` and ``G (N, m, n)`` (``local_q``, else ``None``) of the local
-        inverses ``u = P_i q̇ + G_i x + s_i`` (cached until learning)."""
+    def _fitted(self) -> Tensor:
+        """``Θ (N, m, d)`` of the local inverses ``u = Θ_i z``, ``z = [q̇, (x), 1]`` (cached until learning)."""
         p0 = self.prototypes
-        if self._fit is not None and self._fit[0].dtype == p0.dtype and self._fit[0].device == p0.device:
+        if self._fit is not None and self._fit.dtype == p0.dtype and self._fit.device == p0.device:
             return self._fit
         self._fit = readout.local_inverses(
             self._edges(), self._nodes(), self.node_corr, self.node_cross, self.adjacency, self.local_fit
@@ -379,16 +378,16 @@ class PDAMap(PlanningMixin, LearnedInverse):
         """``u = p(q, q̇)``: ``(B, m)`` — the activity-weighted blend of the local inverses over the active
         node's GC neighbourhood (``readout="smooth"``, ``readout.smooth``), or the winner's local inverse
         (``"nearest"``, blended over the ``blend`` nearest nodes when ``blend > 1``)."""
-        p_mat, s, g_mat = self._fitted()
-        qdot = qdot.to(p_mat.dtype)
+        theta = self._fitted()
         x = self._x(q)
-        offset = readout.offsets(s, g_mat, x)
+        z = readout.features(qdot.to(theta.dtype), x, theta.shape[-1])
+        d2 = self._sqdist(x)
         if self.readout == "smooth":
-            return readout.smooth(p_mat, offset, self._sqdist(x), self.adjacency, self._width(), qdot)
+            return readout.smooth(theta, d2, self.adjacency, self._width(), z)
         if self.blend == 1:
-            return readout.affine(p_mat, offset, self._sqdist(x).argmin(dim=-1), qdot)
-        near = self._sqdist(x).topk(self.blend, dim=-1, largest=False)
-        return readout.blended(p_mat, offset, near.indices, near.values, self._width(), qdot)
+            return readout.affine(theta, d2.argmin(dim=-1), z)
+        near = d2.topk(self.blend, dim=-1, largest=False)
+        return readout.blended(theta, near.indices, near.values, self._width(), z)
 
     def _width(self) -> float:
         return self.coverage_width if self.coverage_width is not None else self.num_nodes ** (-1.0 / self.n)

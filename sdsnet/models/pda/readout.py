@@ -56,14 +56,14 @@ class LocalFit:
 
 def local_inverses(
     edges: Connections, nodes: Connections, corr: Tensor, cross: Tensor, adjacency: Tensor, fit: LocalFit
-) -> tuple[Tensor, Tensor, Tensor | None]:
-    """``P (N, m, n)``, ``s (N, m)`` and ``G (N, m, n)`` (or ``None``) of the local inverses
-    ``u = P_i q̇ + G_i x + s_i``, fitted as ``fit`` says.
+) -> Tensor:
+    """``Θ (N, m, d)``: the local inverses ``u = Θ_i z`` on the features ``z = [q̇, 1]`` (``d = n + 1``:
+    ``Θ_i = [P_i, s_i]``) or ``z = [q̇, x, 1]`` (``d = 2n + 1``, when the node correlations hold the state:
+    ``Θ_i = [P_i, G_i, s_i]``, ``u = P_i q̇ + G_i x + s_i``), fitted as ``fit`` says.
 
     ``edges`` / ``nodes``: the control connections and the nodes' own running means; ``corr (N, d, d)``
-    and ``cross (N, d, m)`` the node correlations (``hebbian.associate_nodes``; ``d = 2n + 1`` when they
-    hold the state ``x``, which gives the state term ``G``); ``adjacency (N, N)`` the GCs (for
-    ``fit.neighbour_weight``); the ridge is relative to the mean diagonal.
+    and ``cross (N, d, m)`` the node correlations (``hebbian.associate_nodes``); ``adjacency (N, N)``
+    the GCs (for ``fit.neighbour_weight``); the ridge is relative to the mean diagonal.
     """
     dtype = corr.dtype
     big_n, n = nodes.response.shape
@@ -88,40 +88,30 @@ def local_inverses(
     lam = fit.ridge * scale + 1e-12
     eye = torch.eye(d, dtype=dtype, device=corr.device)
     theta = torch.linalg.solve(gram + lam.view(big_n, 1, 1) * eye, rhs)  # (N, d, m)
-    p_mat = theta[:, :n, :].transpose(1, 2).contiguous()
-    g_mat = theta[:, n : 2 * n, :].transpose(1, 2).contiguous() if d == 2 * n + 1 else None
-    return p_mat, theta[:, -1, :].contiguous(), g_mat
+    return theta.transpose(1, 2).contiguous()
 
 
-def offsets(s: Tensor, g_mat: Tensor | None, x: Tensor) -> Tensor:
-    """The local inverses' offsets at the state, ``s_j + G_j x``: ``(B, N, m)`` (``(1, N, m)`` without ``G``)."""
-    if g_mat is None:
-        return s.unsqueeze(0)
-    return s.unsqueeze(0) + torch.einsum("jmn,bn->bjm", g_mat, x)
+def features(qdot: Tensor, x: Tensor, d: int) -> Tensor:
+    """``z = [q̇, 1]`` or ``[q̇, x, 1]`` (``d = 2n + 1``) of ``qdot, x: (B, n)``: ``(B, d)``."""
+    parts = (qdot,) if d == qdot.shape[-1] + 1 else (qdot, x.to(qdot.dtype))
+    return torch.cat((*parts, torch.ones_like(qdot[:, :1])), dim=-1)
 
 
-def _pick(offset: Tensor, index: Tensor) -> Tensor:
-    """``offset[b, index[b, ...]]`` of ``offset: (B or 1, N, m)`` for ``index: (B, k)``: ``(B, k, m)``."""
-    rows = offset.expand(index.shape[0], -1, -1)
-    return rows.gather(1, index.unsqueeze(-1).expand(-1, -1, offset.shape[-1]))
+def affine(theta: Tensor, i: Tensor, z: Tensor) -> Tensor:
+    """``u = Θ_i z`` of node ``i: (B,)`` for the features ``z: (B, d)``: ``(B, m)``."""
+    return (theta[i] @ z.unsqueeze(-1)).squeeze(-1)
 
 
-def affine(p_mat: Tensor, offset: Tensor, i: Tensor, qdot: Tensor) -> Tensor:
-    """``u = P_i q̇ + o_i`` of node ``i: (B,)`` for ``qdot: (B, n)`` (``offset`` of ``offsets``): ``(B, m)``."""
-    return (p_mat[i] @ qdot.unsqueeze(-1)).squeeze(-1) + _pick(offset, i.unsqueeze(-1)).squeeze(1)
-
-
-def blended(p_mat: Tensor, offset: Tensor, near: Tensor, d2: Tensor, width: float, qdot: Tensor) -> Tensor:
+def blended(theta: Tensor, near: Tensor, d2: Tensor, width: float, z: Tensor) -> Tensor:
     """The local inverses of the nodes ``near: (B, k)`` at squared distances ``d2: (B, k)``, blended with
     weights ``softmax(−d²/σ²)`` (``σ = width``): ``(B, m)``."""
     weights = torch.softmax(-d2 / width**2, dim=-1)  # (B, k)
-    local = (p_mat[near] @ qdot.unsqueeze(1).unsqueeze(-1)).squeeze(-1) + _pick(offset, near)
+    local = (theta[near] @ z.unsqueeze(1).unsqueeze(-1)).squeeze(-1)  # (B, k, m)
     return (weights.unsqueeze(-1) * local).sum(1)
 
 
-def smooth(p_mat: Tensor, offset: Tensor, d2: Tensor, adjacency: Tensor, width: float, qdot: Tensor) -> Tensor:
-    """The associative read-out: ``u = Σ_j α_j(q) (P_j q̇ + o_j)`` with ``Σ_j α_j = 1``: ``(B, m)``
-    (``offset``: the ``o_j = s_j + G_j x`` of ``offsets``).
+def smooth(theta: Tensor, d2: Tensor, adjacency: Tensor, width: float, z: Tensor) -> Tensor:
+    """The associative read-out: ``u = Σ_j α_j(q) Θ_j z`` with ``Σ_j α_j = 1``: ``(B, m)``.
 
     ``d2: (B, N)`` squared distances of the (normalised) state to the prototypes, ``adjacency (N, N)``
     the GCs, ``width`` the σ of the GDL activities ``y_j = exp(−d_j²/2σ²)``. The weights are the
@@ -140,17 +130,17 @@ def smooth(p_mat: Tensor, offset: Tensor, d2: Tensor, adjacency: Tensor, width: 
     k = min(3, big_n)
     near = d2.topk(k, dim=-1, largest=False)
     y = torch.exp(-(d2 - near.values[:, :1]) / (2.0 * width**2))  # (B, N), 1 at the winner
-    y_near = torch.exp(-(near.values - near.values[:, :1]) / (2.0 * width**2))  # (B, k)
+    y_near = y.gather(1, near.indices)  # (B, k)
     third = y_near[:, 2:3] if k == 3 else torch.zeros_like(y_near[:, :1])
     gate = (y_near[:, :2] - third).clamp_min(0.0)  # (B, 2): soft winner and runner-up
     gate[:, 0] += 1e-12  # a three-way tie (y_(1) = y_(3)) keeps the winner's neighbourhood in
     top = near.indices[:, :2]
-    hood = adjacency[top] | torch.eye(big_n, dtype=torch.bool, device=d2.device)[top]  # (B, 2, N)
-    alpha = y * (gate.unsqueeze(-1) * hood.to(y.dtype)).sum(1)  # (B, N)
+    member = (gate.unsqueeze(-1) * adjacency[top].to(y.dtype)).sum(1).scatter_add_(1, top, gate)  # (B, N)
+    alpha = y * member
     alpha = alpha / alpha.sum(-1, keepdim=True)  # > 0: the winner is in its own neighbourhood
-    m, n = p_mat.shape[1], p_mat.shape[2]
-    p_blend = (alpha @ p_mat.reshape(big_n, m * n)).reshape(-1, m, n)
-    return (p_blend @ qdot.unsqueeze(-1)).squeeze(-1) + (alpha.unsqueeze(-1) * offset).sum(1)
+    m, d = theta.shape[1], theta.shape[2]
+    theta_blend = (alpha @ theta.reshape(big_n, m * d)).reshape(-1, m, d)
+    return (theta_blend @ z.unsqueeze(-1)).squeeze(-1)
 
 
 def coverage(best_d2: Tensor, count: Tensor, width: float) -> Tensor:
