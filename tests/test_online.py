@@ -143,3 +143,20 @@ def test_a_model_with_nothing_to_learn_is_refused(tmp_path):
     cfg = compose_cfg(["experiment=learn_bioreactor", "network=analytic"], tmp_path)
     with pytest.raises(ValueError, match="nothing to learn"):
         train(cfg, tmp_path)
+
+
+def test_pda_anneals_over_the_runs_budget_and_the_checkpoint_keeps_it(tmp_path):
+    """``network.anneal_steps: null`` is the run's learning budget, episodes × batch × episode_s / Δt_c
+    (2 × 4 × 2 s / 0.5 s = 32 pairs with debug=smoke); the checkpoint records it (``network_kwargs``), an
+    explicit value wins, and a resumed run that extends the episodes keeps the schedule it started with."""
+    cfg = compose_cfg(["network=pda", "debug=smoke"], tmp_path / "a")
+    learn = prepare(cfg)
+    assert learn.network.ng.steps == 2 * 4 * 4
+    train(cfg, tmp_path / "a")
+    ckpt = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=True)
+    assert ckpt["network_kwargs"] == {"anneal_steps": 32}
+    assert prepare(compose_cfg(["network=pda", "debug=smoke", "network.anneal_steps=500"])).network.ng.steps == 500
+    resumed = prepare(
+        compose_cfg(["network=pda", f"resume={tmp_path / 'a' / 'checkpoint.pt'}", "experiment.train.episodes=6"])
+    )
+    assert resumed.network.ng.steps == 32  # not 6 × 4 × 4
