@@ -362,3 +362,17 @@ def test_payload_perturbation_in_the_generic_tracking_run():
     assert not bool(result.diverged.any())
     assert float(dev[0]) == pytest.approx(0.232, rel=0.2)
     assert float(dev[1]) == pytest.approx(0.959, rel=0.2)
+
+
+def test_arm_grasp_reports_the_torques_total_variation(grasp_metrics):
+    """``control_tv`` per case, ``[[per joint] per phase]``: a number >= 0 for every case that stayed
+    bounded, ``null`` for one that diverged."""
+    runs = grasp_metrics[0]["runs"]
+    for case, run in runs.items():
+        tv = run["control_tv"]
+        assert len(tv) == 2 and all(len(p) == 2 for p in tv), case
+        if run["diverged"]:
+            assert all(v is None for p in tv for v in p), case
+        else:
+            assert all(v is not None and v >= 0 for p in tv for v in p), case
+    assert sum(runs["sds_gain_100"]["control_tv"][1]) > 0.0  # the payload is grasped and released

@@ -205,7 +205,9 @@ def _window(gs: GraspSetup, i: int) -> tuple[float, float]:
 
 def grasp_metrics(result: RolloutResult, gs: GraspSetup, settle_rad: float) -> dict[str, dict]:
     """Per case: deviation from the reference twin while holding, after the release and over the
-    episode, phase-end errors (rad, per joint), settle times (s, max joint error below ``settle_rad``)."""
+    episode, phase-end errors (rad, per joint), settle times (s, max joint error below ``settle_rad``), the
+    torques' total variation per phase (``control_tv``, over the whole phase when it is shorter than
+    ``tv_window_s``)."""
     c, k = gs.n_cases, gs.nominal.n // 2
     t = result.t
     q = result.q[..., :k]
@@ -243,6 +245,7 @@ def grasp_metrics(result: RolloutResult, gs: GraspSetup, settle_rad: float) -> d
             "rms_dev_rad": stat(whole, "rms"),
             "phase_end_error_rad": phase_end,
             "settle_time_s": settle,
+            "control_tv": [[None if dead else clean_float(v) for v in ph] for ph in result.control_tv[:, i].tolist()],
             "gain": gs.gains[i],
             "diverged": int(dead),
             "diverged_at_s": clean_float(float(result.diverged_at_s[i])),
