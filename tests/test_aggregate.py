@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from sdsnet.aggregate import aggregate, markdown, summary, t975
+from sdsnet.aggregate import aggregate, main, markdown, summary, t975
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -89,14 +89,13 @@ def test_script_writes_json_and_table(tmp_path):
     assert doc["metrics"]["runs.learned_feedback.phase_end_error_pct.0.0"]["mean"] == pytest.approx(3.0)
     assert (tmp_path / "multirun" / "aggregate.md").read_text().startswith("# 5 runs")
     # a second run reads the same metrics.json files only (its own aggregate.json is not one)
-    subprocess.run([sys.executable, str(ROOT / "scripts" / "aggregate.py"), str(tmp_path / "multirun")], check=True)
+    main([str(tmp_path / "multirun")])
     assert json.loads((tmp_path / "multirun" / "aggregate.json").read_text())["n"] == 5
     (tmp_path / "empty").mkdir()
-    script = [sys.executable, str(ROOT / "scripts" / "aggregate.py")]
-    empty = subprocess.run([*script, str(tmp_path / "empty")], capture_output=True, text=True)
-    assert empty.returncode != 0 and "no metrics.json" in empty.stderr
-    missing = subprocess.run([*script, str(tmp_path / "nothing")], capture_output=True, text=True)
-    assert missing.returncode != 0 and "is not a folder" in missing.stderr
+    with pytest.raises(SystemExit, match="no metrics.json"):
+        main([str(tmp_path / "empty")])
+    with pytest.raises(SystemExit, match="is not a folder"):
+        main([str(tmp_path / "nothing")])
 
 
 def test_cases_summary_per_configuration(tmp_path):
