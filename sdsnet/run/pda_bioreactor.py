@@ -56,7 +56,7 @@ from sdsnet.run.experiment import Experiment
 from sdsnet.run.learning import OnlineLearner, TrainSettings
 from sdsnet.run.metrics import clean_float
 from sdsnet.run.online import budget_kwargs
-from sdsnet.run.pda_world import bioreactor_plan_figure, reach_summary, run_pairs
+from sdsnet.run.pda_world import bioreactor_plan_figure, reach_summary, record_wall, run_pairs
 
 log = logging.getLogger("sdsnet")
 
@@ -282,13 +282,13 @@ class PdaBioreactor(Experiment):
             train_state=learner.state(),
             network_kwargs=self.network_kwargs,
         )
-        return self._wall(ctx, metrics, wall_start)
+        return record_wall(ctx, metrics, wall_start)
 
     def evaluate(self, ctx: RunContext) -> dict:
         """The planning episodes with the given map (a checkpoint's), no learning; the same pairs."""
         wall_start = time.perf_counter()
         start, target = self.start, self.target
-        return self._wall(ctx, self._plan(ctx, start, target), wall_start)
+        return record_wall(ctx, self._plan(ctx, start, target), wall_start)
 
     def _pairs(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``pairs`` start/target states ``(P, n)`` uniform in the pair box, outside the region grown by
@@ -389,12 +389,6 @@ class PdaBioreactor(Experiment):
             ctx.figure("pda_bioreactor", fig, tag="figures/pda_bioreactor")
         return metrics
 
-    @staticmethod
-    def _wall(ctx: RunContext, metrics: dict, wall_start: float) -> dict:
-        metrics["wall_s"] = round(time.perf_counter() - wall_start, 3)
-        ctx.logger.record("perf/wall_s", metrics["wall_s"])
-        ctx.logger.dump(0)
-        return metrics
 
     def objects(self) -> dict[str, Any]:
         return {"experiment": self, "network": self.network, "learner": self.learner, "settings": self.settings}

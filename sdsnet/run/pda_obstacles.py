@@ -39,6 +39,7 @@ from sdsnet.run.pda_world import (
     inhibition,
     learn_map,
     obstacles_figure,
+    record_wall,
     run_episodes,
     segments_cross,
     summary,
@@ -193,7 +194,7 @@ class PdaObstacles(Experiment):
             network_region=[list(plant.domain_low), list(plant.domain_high)],
             network_kwargs=self.network_kwargs,
         )
-        return self._wall(ctx, metrics, wall_start)
+        return record_wall(ctx, metrics, wall_start)
 
     def evaluate(self, ctx: RunContext) -> dict:
         """The planning episodes with the given map (a checkpoint's), no babbling; the same pairs."""
@@ -201,7 +202,7 @@ class PdaObstacles(Experiment):
         start, target = draw_pairs(self.plant, self.settings, ctx.generator())
         metrics, panels = self._plan(ctx, start, target)
         self._outputs(ctx, metrics, panels)
-        return self._wall(ctx, metrics, wall_start)
+        return record_wall(ctx, metrics, wall_start)
 
     def _plan(self, ctx: RunContext, start: torch.Tensor, target: torch.Tensor) -> tuple[dict, list]:
         """The four batched episode sets; their metrics and the figure's panels."""
@@ -266,12 +267,6 @@ class PdaObstacles(Experiment):
             fig = obstacles_figure(self.network, self.settings.inhibition, panels)
             ctx.figure("pda_obstacles", fig, tag="figures/pda_obstacles")
 
-    @staticmethod
-    def _wall(ctx: RunContext, metrics: dict, wall_start: float) -> dict:
-        metrics["wall_s"] = round(time.perf_counter() - wall_start, 3)
-        ctx.logger.record("perf/wall_s", metrics["wall_s"])
-        ctx.logger.dump(0)
-        return metrics
 
     def objects(self) -> dict[str, Any]:
         return {"experiment": self, "network": self.network, "plant": self.plant, "settings": self.settings}

@@ -8,6 +8,7 @@ batched episodes of ``pda_bioreactor`` (``run_pairs``, ``reach_summary``) and it
 from __future__ import annotations
 
 import math
+import time
 from typing import TYPE_CHECKING
 
 import torch
@@ -25,6 +26,7 @@ from sdsnet.plants.rotation2d import Rotation2D
 from sdsnet.run.metrics import clean_float
 
 if TYPE_CHECKING:
+    from sdsnet.run.context import RunContext
     from sdsnet.run.pda_obstacles import Settings
 
 Panel = tuple[str, list, "Tensor | None", dict]  # a figure panel: title, obstacles, inhibited edges, episodes
@@ -357,3 +359,12 @@ def bioreactor_plan_figure(
     )
     fig.tight_layout()
     return fig
+
+
+def record_wall(ctx: RunContext, metrics: dict, wall_start: float) -> dict:
+    """``metrics["wall_s"]``: the run's wall time since ``wall_start`` (``time.perf_counter``), also
+    logged as ``perf/wall_s``; returns ``metrics``."""
+    metrics["wall_s"] = round(time.perf_counter() - wall_start, 3)
+    ctx.logger.record("perf/wall_s", metrics["wall_s"])
+    ctx.logger.dump(0)
+    return metrics
