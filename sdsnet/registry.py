@@ -234,6 +234,7 @@ def _register_builtin() -> None:
             _perturbations.ParameterMismatch,
             _perturbations.NoPerturbation,
             _payload.PayloadPerturbation,
+            _perturbations.DriftPerturbation,
         ),
         "speed_field": (_control.ProportionalField, _control.SecondOrderField),
         "optimizer": (torch.optim.Adam, torch.optim.AdamW, torch.optim.SGD, torch.optim.RMSprop),
