@@ -57,6 +57,12 @@ class LinearPlant(ControlAffinePlant):
     def param_shape(self, name: str) -> tuple[int, ...]:
         return self._shapes[name]
 
+    def to_control(self):  # noqa: ANN201 - control.StateSpace
+        """This plant as ``control.StateSpace(B, A, I, 0)`` (python-control, extra ``control``)."""
+        from sdsnet.interop.control import to_statespace
+
+        return to_statespace(self)
+
     def init_options(self) -> dict[str, object]:
         return {"domain_radius": self.domain_radius}
 

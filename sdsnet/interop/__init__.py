@@ -1,0 +1,1 @@
+"""Adapters to other libraries (optional extras): ``sdsnet.interop.control`` (python-control)."""
