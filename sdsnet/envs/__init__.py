@@ -1,0 +1,29 @@
+"""gymnasium environments over sdsnet's plants (extra ``rl``: ``pip install -e ".[rl]"``).
+
+``import sdsnet.envs`` registers ``sdsnet/Bioreactor-v0``, ``sdsnet/TwoLinkArm-v0`` and
+``sdsnet/Linear-v0``: ``gymnasium.make(id, **kwargs)`` gives a ``PlantEnv`` and
+``gymnasium.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` a ``PlantVectorEnv``
+(one batched plant). See ``sdsnet.envs.gym`` for the task, the spaces and the keyword arguments.
+"""
+
+from __future__ import annotations
+
+try:
+    import gymnasium
+except ImportError as exc:  # pragma: no cover - depends on the environment
+    raise ImportError('sdsnet.envs needs gymnasium: pip install -e ".[rl]"') from exc
+
+from sdsnet.envs.gym import PlantEnv, PlantVectorEnv
+
+ENV_IDS = {"sdsnet/Bioreactor-v0": "bioreactor", "sdsnet/TwoLinkArm-v0": "arm", "sdsnet/Linear-v0": "linear"}
+
+for _id, _plant in ENV_IDS.items():
+    if _id not in gymnasium.registry:
+        gymnasium.register(
+            id=_id,
+            entry_point="sdsnet.envs.gym:PlantEnv",
+            vector_entry_point="sdsnet.envs.gym:PlantVectorEnv",
+            kwargs={"plant": _plant},
+        )
+
+__all__ = ["ENV_IDS", "PlantEnv", "PlantVectorEnv"]
