@@ -18,6 +18,7 @@ from hydra.utils import instantiate
 from sdsnet.models.base import Journal, LearnedInverse
 from sdsnet.models.cmac import CMACInverse
 from sdsnet.models.llm import LLMInverse
+from sdsnet.models.lwpr import LWPRInverse
 from sdsnet.models.mlp import MLPInverse
 from sdsnet.models.pda import PDAMap
 from sdsnet.models.rbf import RBFInverse
@@ -55,6 +56,8 @@ NETWORKS: dict[str, tuple[type[LearnedInverse], dict[str, dict]]] = {
         PDAMap,
         {"affine": {"units": 49, "anneal_steps": 20000, "fit": "correlation", "readout": "smooth", "local_q": True}},
     ),
+    # LWPR with its shipped defaults (fields added on demand, up to 100)
+    "lwpr": (LWPRInverse, {"affine": {}, "generic": {}}),
 }
 # the other structural options, for the contract tests (not the fit)
 VARIANTS: dict[str, tuple[type[LearnedInverse], dict]] = {
@@ -76,13 +79,18 @@ VARIANTS: dict[str, tuple[type[LearnedInverse], dict]] = {
     ),
     "pda_nearest": (PDAMap, {"units": 30, "fit": "connections", "readout": "nearest", "blend": 1}),
     "pda_gng": (PDAMap, {"units": 30, "gdl": "gng", "fit": "correlation", "readout": "smooth", "local_q": True}),
+    # full metric, constant P_k per field, few slots (creation refused once full), pruning at every overlap
+    "lwpr_full_linear": (
+        LWPRInverse,
+        {"max_units": 12, "diag_only": False, "local": "linear", "w_prune": 0.5, "init_alpha": 1.0},
+    ),
 }
 
 # (name, input) -> (learn calls of batch 256, relative RMS error the trained net must stay below).
 # Measured (seeded, float64; relative RMS error before learning: 1.0 for the zero-initialised local
 # models, 0.96 / 1.02 for the MLP): rbf 0.0034 / 0.0105, cmac 0.0074 / 0.027, llm 0.012 / 0.016,
-# mlp 0.017 / 0.018 (affine / generic), the PDA map (49 nodes, smooth read-out, local_q) 0.021; the
-# bounds leave a factor of 2.2-3.
+# mlp 0.017 / 0.018 (affine / generic), the PDA map (49 nodes, smooth read-out, local_q) 0.021, lwpr
+# (shipped defaults: 23 / 100 fields) 0.0195 / 0.0238; the bounds leave a factor of 2.2-3.
 FIT = {
     ("rbf", "affine"): (300, 0.01),
     ("rbf", "generic"): (150, 0.025),
@@ -93,6 +101,8 @@ FIT = {
     ("mlp", "affine"): (400, 0.04),
     ("mlp", "generic"): (400, 0.045),
     ("pda", "affine"): (150, 0.05),
+    ("lwpr", "affine"): (150, 0.045),
+    ("lwpr", "generic"): (150, 0.055),
 }
 
 
@@ -436,7 +446,7 @@ def test_bad_hyperparameter_names_the_key(cls, kwargs, key):
         cls(2, 2, LOW, HIGH, **kwargs)
 
 
-@pytest.mark.parametrize("cls", [RBFInverse, CMACInverse, LLMInverse, MLPInverse])
+@pytest.mark.parametrize("cls", [RBFInverse, CMACInverse, LLMInverse, MLPInverse, LWPRInverse])
 def test_base_arguments_checked(cls):
     with pytest.raises(ValueError, match="network.input"):
         cls(2, 2, LOW, HIGH, input="quadratic")
@@ -445,7 +455,7 @@ def test_base_arguments_checked(cls):
 
 
 # ------------------------------------------------------------------------------------- configs
-@pytest.mark.parametrize("option", ["rbf", "cmac", "llm", "mlp"])
+@pytest.mark.parametrize("option", ["rbf", "cmac", "llm", "mlp", "lwpr"])
 def test_config_instantiates_and_learns(option):
     cfg = compose_cfg([f"network={option}", "experiment=learn"]).network  # as a run composes it
     assert cfg.input == "affine" and cfg.seed == 0  # the run's seed (seed: ${seed})

@@ -5,6 +5,7 @@ from sdsnet.models.base import InverseModel, LearnedInverse, MixedInverse
 from sdsnet.models.cmac import CMACInverse
 from sdsnet.models.informed import InformedInverse
 from sdsnet.models.llm import LLMInverse
+from sdsnet.models.lwpr import LWPRInverse
 from sdsnet.models.matrix import MatrixInverse
 from sdsnet.models.mlp import MLPInverse
 from sdsnet.models.pda import PDAMap
@@ -20,6 +21,7 @@ __all__ = [
     "RBFInverse",
     "CMACInverse",
     "LLMInverse",
+    "LWPRInverse",
     "MLPInverse",
     "PDAMap",
 ]
