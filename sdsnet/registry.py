@@ -221,6 +221,7 @@ def _register_builtin() -> None:
             _models.CMACInverse,
             _models.LLMInverse,
             _models.MLPInverse,
+            _models.LWPRInverse,
         ),
         "controller": (
             _control.SDSController,
