@@ -25,8 +25,10 @@ def _experiment_for(group: str, option: str) -> list[str]:
     if group in ("plant", "task"):  # task=<plant> comes with plant=<plant>
         return [f"experiment={LEARNING_EXPERIMENT}", "network=rbf", f"plant={option}"]
     if group == "perturbation":  # an experiment written for that perturbation
-        return ["experiment=" + {"payload": "arm_grasp", "task": LEARNING_EXPERIMENT, "none": "robustness"}.get(
-            option, DEFAULT_EXPERIMENT)]  # fmt: skip
+        written_for = {
+            "payload": "arm_grasp", "task": LEARNING_EXPERIMENT, "none": "robustness", "drift": "robustness_drift"
+        }  # fmt: skip
+        return ["experiment=" + written_for.get(option, DEFAULT_EXPERIMENT)]
     if group == "network" and is_learned(compose_cfg([f"network={option}"]).network):
         return [f"experiment={LEARNING_EXPERIMENT}"]  # a learned network needs an experiment that learns it
     if group == "controller" and option == "fel":

@@ -143,7 +143,7 @@ def test_it_fits_every_plant_that_has_the_parameter(plant_name, param, base):
 
 
 def test_the_default_parameter_comes_from_the_task_when_it_names_one():
-    cfg, plant = _plant("rotation2d", "perturbation=drift", "+task.drift_param=stretch")
+    cfg, plant = _plant("rotation2d", "perturbation=drift", "task.drift_param=stretch")
     assert build_perturbation(cfg, plant).param_name(plant) == "stretch"
 
 
@@ -177,9 +177,12 @@ def test_a_parameter_the_plant_lacks_names_the_key_and_the_plant():
     _, linear = _plant("linear")
     with pytest.raises(ValueError, match=r"perturbation\.param=null: LinearPlant has none of the default"):
         DriftPerturbation().validate(linear)
-    cfg = compose_cfg(["experiment=learn", "plant=linear", "perturbation=drift"])
+    cfg = compose_cfg(["experiment=learn", "plant=linear", "perturbation=drift", "perturbation.param=null"])
     with pytest.raises(ValueError, match=r"^perturbation=drift does not fit plant=linear: perturbation\.param=null"):
         build_perturbation(cfg, linear)
+    # the shipped task names one (task.drift_param: A), so plant=linear perturbation=drift builds
+    cfg = compose_cfg(["experiment=learn", "plant=linear", "perturbation=drift"])
+    assert build_perturbation(cfg, linear).param_name(linear) == "A"
 
 
 def test_a_zero_payload_or_a_bad_base_on_the_arm_names_base():

@@ -27,6 +27,8 @@ task:
   babble_u_high: [25.0, 10.0]
   episode_s: 6.0
   grid_points: 3                   # probe grid per dimension (3⁴ states × 17 velocities)
+  drift_param: payload             # perturbation=drift: the payload mass drifts ...
+  drift_base: 1.0                  # ... from 1 kg (the nominal payload is 0 kg: a relative drift needs a base)
   perturbation:
     _target_: sdsnet.perturbations.payload.PayloadPerturbation
     mass: 2.0

@@ -27,6 +27,7 @@ task:
   babble_u_high: [1.3, 0.3]
   episode_s: 50.0                  # one learning episode
   grid_points: 9                   # probe grid per dimension (network error, λ_min(D + Dᵀ))
+  drift_param: gamma              # perturbation=drift: the parameter that drifts by default
   perturbation:                    # perturbation=task: the plant of the evaluation is off by γ × 1.13
     _target_: sdsnet.perturbations.ParameterMismatch
     model_params: {}

@@ -26,6 +26,7 @@ task:
   babble_u_high: [3.0, 3.0]
   episode_s: 10.0
   grid_points: 9
+  drift_param: A                   # perturbation=drift: the input matrix drifts (elementwise)
   perturbation:
     _target_: sdsnet.perturbations.ParameterMismatch
     model_params: {}

@@ -26,6 +26,7 @@ task:
   babble_u_high: [1.0, 1.0]
   episode_s: 5.0
   grid_points: 9
+  drift_param: rotation           # perturbation=drift: the rotation amplitude ρ drifts
   perturbation:
     _target_: sdsnet.perturbations.ParameterMismatch
     model_params: {}
