@@ -155,6 +155,7 @@ def test_sp_checkpoint_of_another_plant_is_refused(tmp_path):
         prepare(compose_cfg([f"checkpoint={tmp_path / 'none.pt'}"], config_name="analyze"))
 
 
+@pytest.mark.slow  # a subprocess (5 s); the analyses themselves are tested in-process
 def test_analyze_cli(tmp_path):
     proc = subprocess.run(
         [sys.executable, "scripts/analyze.py", "experiment.grid.points=[1,37,1,1]", f"hydra.run.dir={tmp_path}"],

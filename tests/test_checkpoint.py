@@ -149,6 +149,7 @@ def test_failed_build_leaves_no_checkpoint(tmp_path):
     assert not (tmp_path / "metrics.json").exists()
 
 
+@pytest.mark.slow  # a subprocess (3.5 s); tests/test_kernel.py checks the same refusal in-process
 def test_cli_evaluate_truncated_checkpoint(trained, tmp_path):
     path = _truncated(trained, tmp_path)
     proc = subprocess.run(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
 from conftest import REPO, load_metrics
 
 
@@ -48,6 +49,7 @@ def test_command_line_wins_over_the_smoke_budget(tmp_path):
     assert OmegaConf.load(tmp_path / "config.yaml").experiment.phase_s == 10.0  # not the smoke 5.0
 
 
+@pytest.mark.slow  # two subprocesses (7 s)
 def test_evaluate_refuses_a_variant_without_experiment(tmp_path):
     """Without ``experiment=`` an evaluation re-runs the checkpoint's own protocol: a ``variant=`` (which
     changes the plant or the protocol) would be silently dropped, so it is an error naming both."""

@@ -35,7 +35,9 @@ def _check_learned(metrics: dict, tmp_path, n_states: int) -> None:
     assert (tmp_path / "checkpoint.pt").is_file()
 
 
-@pytest.mark.parametrize("plant", PLANTS)
+@pytest.mark.parametrize(
+    "plant", [pytest.param(p, marks=[pytest.mark.slow] if p == "arm" else []) for p in PLANTS]
+)  # the arm's (1 ms RK4, 12 s) runs with -m slow, beside the plant x network grid
 def test_any_plant_learns_and_evaluates(tmp_path, plant):
     """``train.py plant=P network=N`` learns online on P and runs P's evaluation protocol under P's
     evaluation perturbation (debug=smoke budget); the checkpoint evaluates again."""
@@ -50,6 +52,7 @@ def test_any_plant_learns_and_evaluates(tmp_path, plant):
     assert again["runs"]["learned_feedback"] == metrics["runs"]["learned_feedback"]
 
 
+@pytest.mark.slow  # five online runs, the arm's at 1 ms RK4 (19 s); the plant x network grid is slow too
 def test_arm_learns_with_payload_and_mismatch_everywhere(tmp_path):
     _learn(tmp_path / "payload", "arm", "rbf", "perturbation=payload")
     for plant in PLANTS:

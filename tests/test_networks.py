@@ -158,7 +158,14 @@ def assert_state_finite(net: LearnedInverse) -> None:
 
 
 # ------------------------------------------------------------------------------------------ (a) fit
-@pytest.mark.parametrize(("name", "input"), CASES, ids=CASE_IDS)
+# LWPR's generic fit fills its 100 fields (7 s): it runs with -m slow, the affine default by default
+FIT_CASES = [
+    pytest.param(name, inp, id=f"{name}-{inp}", marks=[pytest.mark.slow] if (name, inp) == ("lwpr", "generic") else [])
+    for name, inp in CASES
+]
+
+
+@pytest.mark.parametrize(("name", "input"), FIT_CASES)
 def test_learns_bioreactor_inverse(name, input):
     net = make(name, input)
     calls, tol = FIT[(name, input)]

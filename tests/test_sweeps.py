@@ -126,6 +126,7 @@ def test_parallel_launcher_multirun(tmp_path, launcher, plugin):
 
 
 # ------------------------------------------------------------------------------ Optuna searches
+@pytest.mark.slow  # a 3-trial search in a subprocess (7 s); the joblib multirun stays in the default suite
 def test_optuna_fig3_gain_search(tmp_path):
     pytest.importorskip("hydra_plugins.hydra_optuna_sweeper")
     proc = _train("hparams_search=fig3_gain", "hydra.sweeper.n_trials=3", f"hydra.sweep.dir={tmp_path}", *QUIET)
