@@ -9,6 +9,7 @@ from torch import Tensor
 
 from sdsnet.models.base import LearnedInverse
 from sdsnet.models.base import check_hyper as _check
+from sdsnet.models.lwpr_settings import check_settings
 
 TINY = 1e-30  # floor of ‖u_r‖ (a projection that has seen no residual yet predicts nothing)
 TRUST = 2.0  # a field's statistics count (projection added, metric adapted) once their weight ≥ TRUST · dim(x_r)
@@ -118,26 +119,10 @@ class LWPRInverse(LearnedInverse):
         self.local = local
         # regression input x_r: [x, q̇/qdot_scale] (+ (x − c) ⊗ q̇/qdot_scale) for affine, x for generic
         self.dim_r = 2 * self.n + (self.n**2 if self.input == "affine" and local == "bilinear" else 0)
-        max_proj = self.dim_r if max_proj is None else max_proj
-        _check(isinstance(max_units, int) and max_units >= 1, "max_units", max_units, "an integer >= 1")
-        _check(0 < init_D < math.inf, "init_D", init_D, "a finite value > 0")
-        _check(0 < w_gen < 1, "w_gen", w_gen, "(0, 1)")
-        _check(w_gen < w_prune <= 1, "w_prune", w_prune, f"(w_gen={w_gen}, 1]")
-        _check(0 <= w_cutoff < w_gen, "w_cutoff", w_cutoff, f"[0, w_gen={w_gen})")
-        for key, value in (("init_lambda", init_lambda), ("final_lambda", final_lambda)):
-            _check(0 < value <= 1, key, value, "(0, 1]")
-        _check(0 <= tau_lambda < 1, "tau_lambda", tau_lambda, "[0, 1)")
-        _check(0 < init_S2 < math.inf, "init_S2", init_S2, "a finite value > 0")
-        _check(0 < add_threshold <= 1, "add_threshold", add_threshold, "(0, 1]")
-        _check(
-            isinstance(max_proj, int) and 1 <= max_proj <= self.dim_r, "max_proj", max_proj,
-            f"an integer in [1, {self.dim_r}] (the regression input's dimension) or null",
+        max_proj = check_settings(
+            self.dim_r, max_units, init_D, w_gen, w_prune, w_cutoff, init_lambda, final_lambda, tau_lambda, init_S2,
+            add_threshold, init_proj, max_proj, update_D, diag_only, init_alpha, penalty,
         )  # fmt: skip
-        _check(isinstance(init_proj, int) and 1 <= init_proj <= max_proj, "init_proj", init_proj, f"[1, {max_proj}]")
-        _check(isinstance(update_D, bool), "update_D", update_D, "true or false")
-        _check(isinstance(diag_only, bool), "diag_only", diag_only, "true or false")
-        _check(0 <= init_alpha < math.inf, "init_alpha", init_alpha, "a finite value >= 0")
-        _check(0 <= penalty < math.inf, "penalty", penalty, "a finite value >= 0")
         self.w_gen, self.w_prune, self.w_cutoff = float(w_gen), float(w_prune), float(w_cutoff)
         self.init_D, self.init_lambda, self.final_lambda = float(init_D), float(init_lambda), float(final_lambda)
         self.tau_lambda, self.init_S2, self.add_threshold = float(tau_lambda), float(init_S2), float(add_threshold)
