@@ -1,6 +1,6 @@
 """gymnasium environments over the batched plants (extra ``rl``): the checker, the vector env against
 the batched rollout (same actions, same trajectory to 1e-12 in float64), autoreset, per-element
-parameters, the divergence rule and bad keywords."""
+parameters, set-point schedules, the observation dtype, the divergence rule and bad keywords."""
 
 from __future__ import annotations
 
@@ -17,6 +17,9 @@ from sdsnet.plants import Bioreactor  # noqa: E402
 from sdsnet.sim import Protocol, rollout  # noqa: E402
 
 F64 = torch.float64
+Q0 = [0.0737, 0.8760]
+SETPOINTS = [[0.1287, 0.8688], [0.1737, 0.7978]]
+FIG3 = {"q0": Q0, "setpoints": SETPOINTS, "episode_s": 100.0, "dtype": "float64"}  # Fig. 3's protocol
 
 
 @pytest.mark.parametrize("env_id", list(sdsnet.envs.ENV_IDS))
@@ -96,3 +99,39 @@ def test_bad_keywords_name_the_key():
     with pytest.raises(ValueError, match="per-environment parameters need 3 values"):
         gym.make_vec("sdsnet/Bioreactor-v0", num_envs=3, vectorization_mode="vector_entry_point",
                      plant_scale={"gamma": [1.0, 1.1]})  # fmt: skip
+
+
+def test_setpoint_schedule_of_the_env():
+    """The env's own schedule: set-point 2 from step 100 on, observed after the step that ends phase 1."""
+    env = gym.make("sdsnet/Bioreactor-v0", **FIG3)
+    obs, _ = env.reset()
+    np.testing.assert_array_equal(obs, np.array([*Q0, *SETPOINTS[0]]))
+    u = env.unwrapped.nominal_plant.inverse(torch.tensor([Q0], dtype=F64), torch.zeros(1, 2, dtype=F64))[0]
+    for k in range(101):
+        obs, _, _, truncated, _ = env.step(u.numpy())
+        np.testing.assert_array_equal(obs[2:], SETPOINTS[0] if k < 99 else SETPOINTS[1])
+    obs, _ = env.reset(options={"q_star": [0.15, 0.85]})  # a reset option replaces the keyword schedule
+    np.testing.assert_array_equal(obs[2:], [0.15, 0.85])
+    env = gym.make("sdsnet/Bioreactor-v0", episode_s=10.0)
+    obs, _ = env.reset(options={"setpoints": SETPOINTS, "phase_s": 1.0})
+    for _ in range(2):
+        obs, *_ = env.step(u.numpy())
+    np.testing.assert_array_equal(obs[2:], np.float32(SETPOINTS[1]))
+
+
+def test_bad_episode_options_name_the_key():
+    with pytest.raises(ValueError, match="'q_star' and 'setpoints' exclude each other"):
+        gym.make("sdsnet/Bioreactor-v0", q_star=[0.15, 0.85], setpoints=SETPOINTS)
+    with pytest.raises(ValueError, match="phase_s=0.3 must be a positive multiple of control_dt=0.5"):
+        gym.make("sdsnet/Bioreactor-v0", setpoints=SETPOINTS, phase_s=0.3)
+    with pytest.raises(ValueError, match="phase_s: only with a set-point schedule"):
+        gym.make("sdsnet/Bioreactor-v0", phase_s=10.0)
+    with pytest.raises(ValueError, match=r"dtype='float16' is not allowed; allowed: \['float32', 'float64'\]"):
+        gym.make("sdsnet/Bioreactor-v0", dtype="float16")
+    with pytest.raises(ValueError, match=r"q0: expected shape \(2,\) or \(1, 2\), got \(3,\)"):
+        gym.make("sdsnet/Bioreactor-v0", q0=[0.1, 0.8, 0.0])
+    env = gym.make("sdsnet/Bioreactor-v0")
+    with pytest.raises(ValueError, match="reset option 'q_0' is not known"):
+        env.reset(options={"q_0": Q0})
+    with pytest.raises(ValueError, match="reset option q0=.* is outside the plant's domain"):
+        env.reset(options={"q0": [2.0, 0.5]})

@@ -4,29 +4,44 @@
 batched plant (a native ``gymnasium.vector.VectorEnv``, not copies of ``PlantEnv``), per-element
 parameters allowed. Both are built by ``gymnasium.make`` / ``gymnasium.make_vec`` after
 ``import sdsnet.envs`` (ids ``sdsnet/Bioreactor-v0``, ``sdsnet/TwoLinkArm-v0``, ``sdsnet/Linear-v0``).
+The TorchRL env ``sdsnet.envs.torchrl.PlantEnv`` runs the same simulation (``_Batch.step``, tensors
+only) and ``sdsnet.envs.SpeedFieldAction`` turns either gymnasium env's action into a desired velocity.
 
 The task (defaults from the plant's ``conf/task/<plant>.yaml``, the same numbers the Hydra runs use):
 
 * an episode starts at a state drawn uniformly from the start box and tracks a set-point drawn from
   the set-point box, for ``episode_s`` seconds of ``control_dt`` steps; each step holds the action
   ``u`` for ``control_dt`` (``control_dt / dt`` substeps of ``integrator``, the plant's own ``advance``);
-* observation ``[q, q*]`` (float32, ``2n`` values: the state, then the set-point);
+* observation ``[q, q*]`` (``2n`` values: the state, then the set-point it tracks now; ``dtype``,
+  float32 by default, ``dtype="float64"`` for the simulation's own numbers);
 * action ``u`` in the actuator box (``plant.u_low/u_high``; an unconstrained control gets the finite
-  bounds ``±action_bound``), clipped into it before it is applied;
+  bounds ``±action_bound``), clipped into the actuator box before it is applied;
 * reward ``−mean_i |100 (q_i − q*_i) / scale_i|``: minus the tracking error in % after the step
-  (``scale = q*``, or 1 where ``q* = 0``, as in the rollout's metrics);
+  (``scale = q*``, or 1 where ``q* = 0``, as in the rollout's metrics), against the set-point of
+  that step;
 * ``terminated`` when the state leaves the plant's domain or turns non-finite (the rollout's
-  divergence rule: the state is frozen at its last valid value), ``truncated`` at the episode length.
+  divergence rule: the state is frozen at its last valid value, the reward is ``−100 n``),
+  ``truncated`` at the episode length.
+
+Episodes: ``q0`` (start state) and either ``q_star`` (one set-point) or ``setpoints`` (a schedule,
+``(P, n)``: set-point p is tracked from step ``p · phase_s / control_dt`` on, the last one to the
+episode's end; ``phase_s`` defaults to ``episode_s / P``) fix what would be drawn. They are keyword
+arguments (every episode) and ``reset(options=...)`` keys (that episode; they replace the keyword
+ones); for the vector env each may also be one row per environment (``(num_envs, n)``, setpoints
+``(P, num_envs, n)``, the layout of ``sdsnet.sim.Protocol``). The Fig. 3 protocol is
+``q0=[0.0737, 0.8760], setpoints=[[0.1287, 0.8688], [0.1737, 0.7978]], episode_s=100.0``.
 
 Perturbations: ``plant_params`` (absolute) / ``plant_scale`` (factors) of the true plant's
 parameters — for the vector env each value may be one per environment — and ``measurement_noise``
-(std of Gaussian noise on the observed state). ``reset(options=...)`` takes ``q0``, ``q_star`` and
-``plant_params`` for that episode (per-episode randomisation).
+(std of Gaussian noise on the observed state). ``reset(options=...)`` also takes ``plant_params``
+for that episode (per-episode randomisation). ``nominal_plant`` is the plant before the
+perturbations (what a model of it knows), ``state`` the true state.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from importlib import resources
 from typing import Any
 
@@ -37,12 +52,20 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
+from torch import Tensor
 
 from sdsnet.integrators import substeps
 from sdsnet.plants.base import ControlAffinePlant
 
 PLANT_OPTIONS = {"bioreactor": "bioreactor", "arm": "arm", "linear": "linear"}
 ACTION_BOUND = 1e3  # the finite bound of an unconstrained control's Box
+DTYPES = {"float32": torch.float32, "float64": torch.float64}  # what the agent sees (observation, action, reward)
+EPISODE_KEYS = ("q0", "q_star", "setpoints", "phase_s")  # keyword arguments and reset options
+RESET_KEYS = (*EPISODE_KEYS, "plant_params")  # reset options only
+KEYWORDS = (
+    "plant_params", "plant_scale", "dt", "control_dt", "integrator", "episode_s", "start_low", "start_high",
+    "setpoint_low", "setpoint_high", "measurement_noise", "action_bound", "device", "dtype", *EPISODE_KEYS,
+)  # fmt: skip
 
 
 def _conf(group: str, name: str) -> Any:  # noqa: ANN401 - an OmegaConf node
@@ -50,12 +73,33 @@ def _conf(group: str, name: str) -> Any:  # noqa: ANN401 - an OmegaConf node
     return OmegaConf.create(text)
 
 
+def task_value(plant_name: str | None, key: str) -> Any:  # noqa: ANN401 - a plain config value
+    """``task.<key>`` of the named plant's ``conf/task/<plant>.yaml`` (e.g. ``gain``, Λ); ``ValueError`` for a
+    plant object, which has no task file."""
+    if plant_name is None:
+        raise ValueError(f"{key}: needed for a plant object (no task defaults in conf/task/)")
+    return OmegaConf.to_container(_conf("task", plant_name).task)[key]
+
+
+def as_space_dtype(dtype: object) -> torch.dtype:
+    """``dtype`` (``"float32"``, ``"float64"``, a torch or numpy float dtype) -> the torch dtype, or ``ValueError``."""
+    for name, value in DTYPES.items():
+        if dtype in (name, value) or (isinstance(dtype, (type, np.dtype)) and np.dtype(dtype) == np.dtype(name)):
+            return value
+    raise ValueError(f"dtype={dtype!r} is not allowed; allowed: {list(DTYPES)}")
+
+
 def _finite(values: torch.Tensor, bound: float) -> np.ndarray:
     return np.clip(values.detach().cpu().double().numpy(), -bound, bound)
 
 
 class _Batch:
-    """The batched simulation both envs share: ``B`` plants, their states, set-points and clocks."""
+    """The batched simulation every env shares: ``B`` plants, their states, set-points and clocks.
+
+    ``step(u: (B, m)) -> (reward, terminated, truncated)`` and ``observe_tensor() -> (B, 2n)`` work on
+    tensors on the plant's device (the TorchRL env); ``advance`` and ``observe`` are their numpy
+    faces (the gymnasium envs).
+    """
 
     def __init__(
         self,
@@ -74,6 +118,8 @@ class _Batch:
         measurement_noise: float,
         action_bound: float,
         device: str,
+        dtype: object = "float32",
+        episode: Mapping[str, Any] | None = None,
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs={num_envs!r} must be an integer >= 1")
@@ -82,8 +128,10 @@ class _Batch:
                 raise ValueError(f"plant={plant!r} is not known; allowed: {list(PLANT_OPTIONS)} or a plant object")
             task = _conf("task", plant)
             base = instantiate(_conf("plant", plant), device=device)
+            self.plant_name: str | None = plant
         elif isinstance(plant, ControlAffinePlant):
             task, base = None, plant.to(device=device)
+            self.plant_name = None
         else:
             raise ValueError(f"plant={plant!r}: expected one of {list(PLANT_OPTIONS)} or a ControlAffinePlant")
 
@@ -118,15 +166,25 @@ class _Batch:
         if not (math.isfinite(measurement_noise) and measurement_noise >= 0):
             raise ValueError(f"measurement_noise={measurement_noise} must be a finite number >= 0")
         self.noise = float(measurement_noise)
+        self.out_dtype = as_space_dtype(dtype)
         self.num_envs = num_envs
         self.nominal = base
         self.plant = self._perturbed(plant_params, plant_scale)
+        if not (math.isfinite(action_bound) and action_bound > 0):
+            raise ValueError(f"action_bound={action_bound} must be a finite number > 0")
         self.action_bound = float(action_bound)
         n = base.n
         self.q = torch.zeros(num_envs, n, dtype=base.dtype, device=base.device)
         self.q_star = torch.zeros_like(self.q)
         self.steps = torch.zeros(num_envs, dtype=torch.long, device=base.device)
+        # the set-point schedule: (B, P, n), followed where `scheduled`; a row's phase lasts phase_steps steps
+        self.schedule: Tensor | None = None
+        self.scheduled = torch.zeros(num_envs, dtype=torch.bool, device=base.device)
+        self.phase_steps = torch.ones(num_envs, dtype=torch.long, device=base.device)
         self.generator = torch.Generator(device="cpu")
+        self.episode = dict(episode or {})
+        self._check_options(self.episode, "", EPISODE_KEYS)
+        self._episode_values(self.episode, torch.arange(num_envs, device=base.device), "")  # fail early
 
     def _perturbed(self, params: dict[str, Any] | None, scale: dict[str, Any] | None) -> ControlAffinePlant:
         """The true plant: the nominal one with ``params`` set and ``scale`` applied (per element if lists)."""
@@ -151,9 +209,64 @@ class _Batch:
             plant = plant.stacked([{k: v[i] for k, v in per_element.items()} for i in range(self.num_envs)])
         return plant
 
+    @staticmethod
+    def _check_options(options: Mapping[str, Any], where: str, allowed: tuple[str, ...]) -> None:
+        unknown = sorted(set(options) - set(allowed))
+        if unknown:
+            raise ValueError(f"{where}{unknown[0]!r} is not known; allowed: {list(allowed)}")
+        if options.get("q_star") is not None and options.get("setpoints") is not None:
+            raise ValueError(f"{where}'q_star' and 'setpoints' exclude each other: one set-point or a schedule")
+
+    def _rows(self, value: Any, rows: Tensor, key: str) -> Tensor:  # noqa: ANN401 - array-like
+        """A state option ``(n,)`` or one row per environment ``(num_envs, n)`` -> its ``rows``: ``(k, n)``."""
+        t = torch.as_tensor(np.asarray(value, dtype=np.float64), dtype=self.q.dtype, device=self.q.device)
+        n, k = self.nominal.n, int(rows.numel())
+        if t.shape == (n,):
+            t = t.expand(k, n)
+        elif t.shape == (self.num_envs, n):
+            t = t[rows]
+        else:
+            raise ValueError(f"{key}: expected shape ({n},) or ({self.num_envs}, {n}), got {tuple(t.shape)}")
+        self.nominal.validate_state(t, key)
+        return t
+
+    def _episode_values(self, options: Mapping[str, Any], rows: Tensor, where: str) -> dict[str, Any]:
+        """The start states, set-points or schedule and phase length ``options`` fix for ``rows`` (checked)."""
+        out: dict[str, Any] = {}
+        if options.get("q0") is not None:
+            out["q0"] = self._rows(options["q0"], rows, f"{where}q0")
+        if options.get("q_star") is not None:
+            out["q_star"] = self._rows(options["q_star"], rows, f"{where}q_star")
+        if options.get("phase_s") is not None and options.get("setpoints") is None:
+            raise ValueError(f"{where}phase_s: only with a set-point schedule ('setpoints')")
+        if options.get("setpoints") is not None:
+            sp = np.asarray(options["setpoints"], dtype=np.float64)
+            if sp.ndim not in (2, 3) or sp.shape[0] < 1:
+                raise ValueError(f"{where}setpoints: expected shape (P, n) or (P, num_envs, n), got {sp.shape}")
+            out["setpoints"] = torch.stack([self._rows(p, rows, f"{where}setpoints") for p in sp], dim=1)  # (k, P, n)
+            phase_s = options.get("phase_s")
+            phase_s = self.episode_s / sp.shape[0] if phase_s is None else float(phase_s)
+            ratio = phase_s / self.control_dt
+            if not (math.isfinite(phase_s) and phase_s > 0 and round(ratio) >= 1 and abs(ratio - round(ratio)) < 1e-9):
+                raise ValueError(
+                    f"{where}phase_s={phase_s} must be a positive multiple of control_dt={self.control_dt}"
+                )
+            out["phase_steps"] = round(ratio)
+        return out
+
     def draw(self, rows: torch.Tensor, options: dict[str, Any] | None) -> None:
-        """New episodes for the environments ``rows: (k,)`` long (start state, set-point, clock)."""
-        options = options or {}
+        """New episodes for the environments ``rows: (k,)`` long (start state, set-point, clock).
+
+        ``options`` (reset options, module docstring) replace the keyword ones (``self.episode``)."""
+        options = dict(options or {})
+        self._check_options(options, "reset option ", RESET_KEYS)
+        episode = {k: v for k, v in self.episode.items() if v is not None}
+        if options.get("q_star") is not None or options.get("setpoints") is not None:
+            episode.pop("q_star", None), episode.pop("setpoints", None), episode.pop("phase_s", None)
+        episode.update({k: v for k, v in options.items() if k in EPISODE_KEYS and v is not None})
+        if options.get("plant_params"):
+            self.plant = self._perturbed(options["plant_params"], None)
+        values = self._episode_values(episode, rows, "reset option " if options else "")
         k = int(rows.numel())
         b = self.boxes
 
@@ -161,28 +274,49 @@ class _Batch:
             r = torch.rand(k, lo.numel(), generator=self.generator, dtype=torch.float64).to(lo.device, lo.dtype)
             return lo + (hi - lo) * r
 
-        q0 = options.get("q0")
-        q_star = options.get("q_star")
-        self.q[rows] = uniform(b["start_low"], b["start_high"]) if q0 is None else torch.as_tensor(
-            q0, dtype=self.q.dtype, device=self.q.device
-        ).expand(k, -1)
-        self.q_star[rows] = uniform(b["setpoint_low"], b["setpoint_high"]) if q_star is None else torch.as_tensor(
-            q_star, dtype=self.q.dtype, device=self.q.device
-        ).expand(k, -1)
+        self.q[rows] = values["q0"] if "q0" in values else uniform(b["start_low"], b["start_high"])
+        if "setpoints" in values:
+            schedule = values["setpoints"]
+            self._store_schedule(rows, schedule)
+            self.q_star[rows] = schedule[:, 0]
+            self.scheduled[rows] = True
+            self.phase_steps[rows] = values["phase_steps"]
+        else:
+            drawn = "q_star" not in values
+            self.q_star[rows] = uniform(b["setpoint_low"], b["setpoint_high"]) if drawn else values["q_star"]
+            self.scheduled[rows] = False
         self.steps[rows] = 0
-        if options.get("plant_params"):
-            self.plant = self._perturbed(options["plant_params"], None)
 
-    def observe(self) -> np.ndarray:
+    def _store_schedule(self, rows: Tensor, schedule: Tensor) -> None:
+        """``schedule: (k, P, n)`` for ``rows``; schedules of different lengths are padded with their last
+        set-point (the same schedule: the last set-point holds to the episode's end)."""
+        have = 0 if self.schedule is None else self.schedule.shape[1]
+        length = max(have, schedule.shape[1])
+        if self.schedule is None:
+            self.schedule = self.q_star.unsqueeze(1).expand(-1, length, -1).clone()
+        elif have < length:
+            pad = self.schedule[:, -1:].expand(-1, length - have, -1)
+            self.schedule = torch.cat((self.schedule, pad), dim=1)
+        if schedule.shape[1] < length:
+            schedule = torch.cat((schedule, schedule[:, -1:].expand(-1, length - schedule.shape[1], -1)), dim=1)
+        self.schedule[rows] = schedule
+
+    def observe_tensor(self) -> Tensor:
+        """``[q (+ sensor noise), q*]``: ``(B, 2n)`` in the plant's dtype, on its device."""
         q = self.q
         if self.noise > 0:
             q = q + self.noise * torch.randn(q.shape, generator=self.generator, dtype=torch.float64).to(q)
-        return torch.cat((q, self.q_star), dim=-1).detach().cpu().numpy().astype(np.float32)
+        return torch.cat((q, self.q_star), dim=-1)
 
-    def advance(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One control interval for every environment: ``(reward, terminated, truncated)``, each ``(B,)``."""
-        action = torch.as_tensor(np.asarray(u, dtype=np.float64), dtype=self.q.dtype, device=self.q.device)
-        action = self.plant.clip(action.reshape(self.num_envs, self.nominal.m))
+    def observe(self) -> np.ndarray:
+        """``observe_tensor`` as a numpy array of the agent's ``dtype``: ``(B, 2n)``."""
+        return self.observe_tensor().to(self.out_dtype).detach().cpu().numpy()
+
+    def step(self, u: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """One control interval for every environment, tensors in and out on the plant's device:
+        ``u: (B, m)`` (any float dtype) -> ``(reward, terminated, truncated)``, each ``(B,)`` (reward in
+        the plant's dtype). A schedule's next set-point is taken up after the step's reward."""
+        action = self.plant.clip(u.to(self.q.device, self.q.dtype).reshape(self.num_envs, self.nominal.m))
         with torch.no_grad():
             q_new = self.plant.advance(self.q, action, self.dt, self.n_sub, self.integrator)
         ok = self.plant.in_domain(q_new) & torch.isfinite(action).all(-1)
@@ -192,37 +326,72 @@ class _Batch:
         reward = -err.abs().mean(-1)
         reward = torch.where(ok, reward, torch.full_like(reward, -100.0 * self.nominal.n))
         truncated = (self.steps >= self.max_steps) & ok
-        return reward.cpu().numpy(), (~ok).cpu().numpy(), truncated.cpu().numpy()
+        if self.schedule is not None:  # a Python test: no read back from the device
+            rows = torch.arange(self.num_envs, device=self.q.device)
+            phase = torch.clamp(self.steps // self.phase_steps, max=self.schedule.shape[1] - 1)
+            self.q_star = torch.where(self.scheduled.unsqueeze(-1), self.schedule[rows, phase], self.q_star)
+        return reward, ~ok, truncated
 
-    def spaces(self) -> tuple[spaces.Box, spaces.Box]:
+    def advance(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``step`` with numpy in and out (the gymnasium envs): ``(reward, terminated, truncated)``, each ``(B,)``."""
+        action = torch.as_tensor(np.asarray(u, dtype=np.float64), dtype=self.q.dtype, device=self.q.device)
+        reward, terminated, truncated = self.step(action)
+        return reward.cpu().numpy(), terminated.cpu().numpy(), truncated.cpu().numpy()
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Finite ``(obs_low, obs_high, act_low, act_high)`` as float64 arrays (the spaces' and specs' bounds):
+        the domain (clipped to ±1e6) and the set-point box; the actuator box (clipped to ±action_bound)."""
         p = self.nominal
         wide = 1e6
-        low = np.concatenate((_finite(p._domain_low, wide), _finite(self.boxes["setpoint_low"], wide)))
-        high = np.concatenate((_finite(p._domain_high, wide), _finite(self.boxes["setpoint_high"], wide)))
-        obs = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
-        act = spaces.Box(
-            _finite(p.u_low, self.action_bound).astype(np.float32),
-            _finite(p.u_high, self.action_bound).astype(np.float32),
-            dtype=np.float32,
-        )
+        obs_low = np.concatenate((_finite(p._domain_low, wide), _finite(self.boxes["setpoint_low"], wide)))
+        obs_high = np.concatenate((_finite(p._domain_high, wide), _finite(self.boxes["setpoint_high"], wide)))
+        return obs_low, obs_high, _finite(p.u_low, self.action_bound), _finite(p.u_high, self.action_bound)
+
+    def spaces(self) -> tuple[spaces.Box, spaces.Box]:
+        np_dtype = np.float32 if self.out_dtype == torch.float32 else np.float64
+        obs_low, obs_high, act_low, act_high = self.bounds()
+        obs = spaces.Box(obs_low.astype(np_dtype), obs_high.astype(np_dtype), dtype=np_dtype)
+        act = spaces.Box(act_low.astype(np_dtype), act_high.astype(np_dtype), dtype=np_dtype)
         return obs, act
 
 
-class PlantEnv(gym.Env):
+class _Facts:
+    """What a wrapper (``SpeedFieldAction``) reads from the env: its plant, steps and agent dtype."""
+
+    _sim: _Batch
+
+    @property
+    def nominal_plant(self) -> ControlAffinePlant:
+        """The plant before ``plant_params`` / ``plant_scale``: what a model of it knows."""
+        return self._sim.nominal
+
+    @property
+    def plant_name(self) -> str | None:
+        """``"bioreactor"``, ``"arm"`` or ``"linear"`` (its ``conf/task/`` file), ``None`` for a plant object."""
+        return self._sim.plant_name
+
+    @property
+    def control_dt(self) -> float:
+        """The control interval Δt_c (s): one step."""
+        return self._sim.control_dt
+
+
+class PlantEnv(_Facts, gym.Env):
     """One plant tracking a set-point (module docstring). Keyword arguments: ``plant`` (``"bioreactor"``,
     ``"arm"``, ``"linear"`` or a ``ControlAffinePlant``), ``plant_params``, ``plant_scale``, ``dt``,
     ``control_dt``, ``integrator``, ``episode_s``, ``start_low/high``, ``setpoint_low/high``,
-    ``measurement_noise``, ``action_bound``, ``device``."""
+    ``measurement_noise``, ``action_bound``, ``device``, ``dtype``, ``q0``, ``q_star``, ``setpoints``,
+    ``phase_s``."""
 
     metadata: dict[str, Any] = {"render_modes": []}
 
     def __init__(self, plant: str | ControlAffinePlant = "bioreactor", **kwargs: Any) -> None:  # noqa: ANN401
-        self._sim = _make(plant, 1, kwargs)
+        self._sim = make_batch(plant, 1, kwargs)
         self.observation_space, self.action_space = self._sim.spaces()
 
     @property
     def state(self) -> torch.Tensor:
-        """The true state ``(n,)`` (float64, unrounded; the observation is float32)."""
+        """The true state ``(n,)`` (the plant's dtype, float64 for the named plants; unrounded)."""
         return self._sim.q[0]
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
@@ -237,7 +406,7 @@ class PlantEnv(gym.Env):
         return self._sim.observe()[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), {}
 
 
-class PlantVectorEnv(VectorEnv):
+class PlantVectorEnv(_Facts, VectorEnv):
     """``num_envs`` plants in one batched plant (module docstring); autoreset ``NEXT_STEP`` (gymnasium 1.x):
     the step after an episode ended resets that environment and returns its first observation with
     reward 0. Per-environment parameters: ``plant_params`` / ``plant_scale`` values of ``num_envs`` each."""
@@ -245,7 +414,7 @@ class PlantVectorEnv(VectorEnv):
     metadata: dict[str, Any] = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, plant: str | ControlAffinePlant = "bioreactor", **kwargs: Any) -> None:  # noqa: ANN401
-        self._sim = _make(plant, num_envs, kwargs)
+        self._sim = make_batch(plant, num_envs, kwargs)
         self.num_envs = num_envs
         self.single_observation_space, self.single_action_space = self._sim.spaces()
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
@@ -254,7 +423,7 @@ class PlantVectorEnv(VectorEnv):
 
     @property
     def state(self) -> torch.Tensor:
-        """The true states ``(num_envs, n)`` (float64)."""
+        """The true states ``(num_envs, n)`` (the plant's dtype)."""
         return self._sim.q
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
@@ -275,14 +444,12 @@ class PlantVectorEnv(VectorEnv):
         return self._sim.observe(), reward, terminated, truncated, {}
 
 
-def _make(plant: str | ControlAffinePlant, num_envs: int, kwargs: dict[str, Any]) -> _Batch:
-    allowed = {
-        "plant_params", "plant_scale", "dt", "control_dt", "integrator", "episode_s", "start_low", "start_high",
-        "setpoint_low", "setpoint_high", "measurement_noise", "action_bound", "device",
-    }  # fmt: skip
-    unknown = sorted(set(kwargs) - allowed)
+def make_batch(plant: str | ControlAffinePlant, num_envs: int, kwargs: Mapping[str, Any]) -> _Batch:
+    """The ``_Batch`` of ``num_envs`` plants for the env keyword arguments ``kwargs`` (``KEYWORDS``; an
+    unknown one is a ``ValueError`` naming it and the allowed ones)."""
+    unknown = sorted(set(kwargs) - set(KEYWORDS))
     if unknown:
-        raise ValueError(f"unknown keyword {unknown[0]!r}; allowed: {sorted(allowed)}")
+        raise ValueError(f"unknown keyword {unknown[0]!r}; allowed: {sorted(KEYWORDS)}")
     return _Batch(
         plant,
         num_envs,
@@ -299,4 +466,6 @@ def _make(plant: str | ControlAffinePlant, num_envs: int, kwargs: dict[str, Any]
         float(kwargs.get("measurement_noise", 0.0)),
         float(kwargs.get("action_bound", ACTION_BOUND)),
         str(kwargs.get("device", "cpu")),
+        kwargs.get("dtype", "float32"),
+        {k: kwargs[k] for k in EPISODE_KEYS if k in kwargs},
     )
