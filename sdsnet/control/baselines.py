@@ -1,6 +1,6 @@
 """The controllers SDS is measured against: same plant, same model ``p``, same speed field (SPEC §2.5, §4.1, §4.7).
 
-Each is a ``Controller`` with the interface of ``SDSController`` (``reset`` / ``act`` / ``state_dict``)
+Each is a ``Controller`` with the interface of ``SDSController`` (``reset`` / ``act`` / ``episode_state``)
 and reuses its constructor (model, speed field, gain, control interval, actuator box), so a runner
 swaps one for another without other changes. Notation at control instant k (period Δt_c):
 ``x_k`` the measured state, ``v_k = v(x_k)``, ``x̂̇_k = (x_k − x_{k−1})/Δt_c`` the backward-difference
@@ -59,7 +59,12 @@ class _Baseline(SDSController):
     """Shared constructor and state of the baselines (the arguments of ``SDSController``)."""
 
     name = "baseline"
-    u_prev: Tensor | None = None  # the last applied control (DOB and TDC act on it)
+    exports_step = False  # act is not SDS's: forward would not be this controller's step
+    episode_keys = (*SDSController.episode_keys, "u_prev")
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)
+        self.register_buffer("u_prev", None)  # (B, m) the last applied control (DOB and TDC act on it)
 
     def reset(self, q0: Tensor) -> None:
         super().reset(q0)
@@ -67,16 +72,6 @@ class _Baseline(SDSController):
 
     def _gain_col(self) -> Tensor:
         return self.gain.reshape(-1, 1) if self.gain.dim() == 1 else self.gain
-
-    def state_dict(self) -> dict[str, Tensor]:
-        state = super().state_dict()
-        if self.u_prev is not None:  # DOB and TDC act on the last applied control
-            state["u_prev"] = self.u_prev.clone()
-        return state
-
-    def load_state_dict(self, state: dict[str, Tensor]) -> None:
-        super().load_state_dict(state)
-        self.u_prev = state["u_prev"].clone() if "u_prev" in state else None
 
     def _velocity(self, q: Tensor, qdot: Tensor | None) -> Tensor:
         velocity = (q - self.q_prev) / self.control_dt if self.velocity == "backward" else qdot
@@ -89,6 +84,11 @@ class PIController(_Baseline):
     """PI on the integrated speed-field error in control coordinates, SDS's linear equivalent (module docstring)."""
 
     name = "pi"
+    episode_keys = (*_Baseline.episode_keys, "xi")
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)
+        self.register_buffer("xi", None)  # (B, n) the integrated speed-field error
 
     def reset(self, q0: Tensor) -> None:
         super().reset(q0)
@@ -107,21 +107,16 @@ class PIController(_Baseline):
         self.q_prev, self.u_prev = q, u
         return u
 
-    def state_dict(self) -> dict[str, Tensor]:
-        state = super().state_dict()
-        if getattr(self, "xi", None) is not None:
-            state["xi"] = self.xi.clone()
-        return state
-
-    def load_state_dict(self, state: dict[str, Tensor]) -> None:
-        super().load_state_dict(state)
-        self.xi = state["xi"].clone() if "xi" in state else None
-
 
 class DisturbanceObserver(_Baseline):
     """First-order input-space disturbance observer with bandwidth ``L = gain`` (module docstring)."""
 
     name = "dob"
+    episode_keys = (*_Baseline.episode_keys, "d_hat")
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)
+        self.register_buffer("d_hat", None)  # (B, m) the disturbance estimate
 
     def reset(self, q0: Tensor) -> None:
         super().reset(q0)
@@ -140,16 +135,6 @@ class DisturbanceObserver(_Baseline):
         u = self._saturate(u_ff + self.w)
         self.q_prev, self.u_prev = q, u
         return u
-
-    def state_dict(self) -> dict[str, Tensor]:
-        state = super().state_dict()
-        if getattr(self, "d_hat", None) is not None:
-            state["d_hat"] = self.d_hat.clone()
-        return state
-
-    def load_state_dict(self, state: dict[str, Tensor]) -> None:
-        super().load_state_dict(state)
-        self.d_hat = state["d_hat"].clone() if "d_hat" in state else None
 
 
 class TimeDelayControl(_Baseline):
@@ -187,6 +172,7 @@ class FeedbackErrorLearning(Controller):
     """
 
     compilable = False  # it learns inside act
+    episode_keys = ("feedback_gain", "K")
 
     name = "fel"
 
@@ -217,18 +203,19 @@ class FeedbackErrorLearning(Controller):
             raise ValueError(
                 "FeedbackErrorLearning(learn=True) needs a learned model with an update(q, qdot, u) method"
             )
+        super().__init__()
         self.model = model
         self.speed_field = speed_field
-        self.feedback_gain = k
+        self.register_buffer("feedback_gain", k)
         self.control_dt = float(control_dt)
         self.learn = bool(learn)
         self.learn_every = int(learn_every)
         self._pairs: list[tuple[Tensor, Tensor, Tensor]] = []
         self.clip = bool(clip)
-        self.u_low = None if u_low is None else torch.as_tensor(u_low, dtype=torch.float64)
-        self.u_high = None if u_high is None else torch.as_tensor(u_high, dtype=torch.float64)
-        self.K: Tensor | None = None
-        self.w: Tensor | None = None
+        self.register_buffer("u_low", None if u_low is None else torch.as_tensor(u_low, dtype=torch.float64))
+        self.register_buffer("u_high", None if u_high is None else torch.as_tensor(u_high, dtype=torch.float64))
+        self.register_buffer("K", None)  # (B, m, n) the feedback matrix, set by reset
+        self.register_buffer("w", None)  # (B, m) the feedback term u_fb (for logging, as SDS's w)
         self.stats: dict[str, float] = {}
 
     def reset(self, q0: Tensor) -> None:
@@ -266,13 +253,3 @@ class FeedbackErrorLearning(Controller):
             if self.u_high is not None:
                 u = torch.minimum(u, self.u_high.to(u))
         return u
-
-    def state_dict(self) -> dict[str, Tensor]:
-        state: dict[str, Tensor] = {"feedback_gain": self.feedback_gain.clone()}
-        if self.K is not None:
-            state["K"] = self.K.clone()
-        return state
-
-    def load_state_dict(self, state: dict[str, Tensor]) -> None:
-        self.feedback_gain = state["feedback_gain"].clone()
-        self.K = state["K"].clone() if "K" in state else None

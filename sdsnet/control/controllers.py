@@ -6,7 +6,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Sequence
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from sdsnet.control.speed_field import SpeedField
 from sdsnet.models.base import InverseModel
@@ -14,14 +14,20 @@ from sdsnet.models.base import InverseModel
 VELOCITY_SOURCES = ("backward", "exact")
 
 
-class Controller(ABC):
+class Controller(nn.Module, ABC):
     """A sampled state-feedback controller, acting once per control interval ``control_dt``.
 
     Contract: ``reset(q0)`` starts B episodes from ``q0: (B, n)``; ``act(q, q_star, qdot=None,
     active=None)`` returns the control ``u: (B, m)`` to hold over the next interval. ``qdot`` is
     the plant's measured instantaneous velocity (only used when ``needs_velocity``); ``active: (B,)``
-    bool marks elements still running (a frozen element's state must not change). ``state_dict``
-    / ``load_state_dict`` hold the controller's state as tensors.
+    bool marks elements still running (a frozen element's state must not change).
+
+    A controller is an ``nn.Module``: its model is a submodule, its tensors (gain, actuator box and
+    the episode's state such as ``w`` and ``q_prev``) are buffers, so ``.to(device)``, ``state_dict``
+    and ``torch.export`` see them. The buffers named in ``episode_keys`` are the state of the running
+    episodes: ``episode_state()`` returns them (``None`` ones left out) and ``load_episode_state``
+    puts them back, whatever their batch size (``load_state_dict`` does the same for them, so a
+    state dict taken mid-episode restores into a fresh controller).
 
     ``act`` must not read tensors back to the host (no ``bool(tensor)``, ``.item()``, boolean-mask
     indexing), so that a rollout can compile the control interval into one kernel
@@ -31,6 +37,47 @@ class Controller(ABC):
 
     needs_velocity: bool = False
     compilable: bool = True
+    exports_step: bool = False  # True where forward(q, q_star, w, q_prev) -> (u, w_new) is act as a pure function
+    episode_keys: tuple[str, ...] = ()
+
+    def episode_state(self) -> dict[str, Tensor]:
+        """The running episodes' state: clones of the ``episode_keys`` buffers that are set."""
+        return {k: v.clone() for k in self.episode_keys if (v := getattr(self, k)) is not None}
+
+    def load_episode_state(self, state: dict[str, Tensor]) -> None:
+        """Restore what ``episode_state`` returned (a key left out is unset: ``None``)."""
+        for key in self.episode_keys:
+            setattr(self, key, state[key].clone() if key in state else None)
+        self._episode_loaded()
+
+    def _episode_loaded(self) -> None:
+        """Hook after the episode state was replaced (a subclass re-derives what it caches from it)."""
+
+    def _load_from_state_dict(  # noqa: PLR0913 - nn.Module's signature
+        self,
+        state_dict: dict,
+        prefix: str,
+        local_metadata: dict,
+        strict: bool,
+        missing_keys: list,
+        unexpected_keys: list,
+        error_msgs: list,
+    ) -> None:
+        """``load_state_dict`` for this module's own buffers: assigned (any batch size), not copied in place."""
+        for name in list(self._buffers):
+            key = prefix + name
+            if key in state_dict:
+                self._buffers[name] = state_dict[key].detach().clone()
+            elif name in self.episode_keys:
+                self._buffers[name] = None
+            elif self._buffers[name] is not None and name not in self._non_persistent_buffers_set:
+                missing_keys.append(key)
+        own = {prefix + name for name in self._buffers}
+        children = tuple(prefix + name + "." for name in self._modules)
+        unexpected_keys.extend(
+            k for k in state_dict if k.startswith(prefix) and k not in own and not k.startswith(children)
+        )
+        self._episode_loaded()
 
     @abstractmethod
     def reset(self, q0: Tensor) -> None:
@@ -39,13 +86,6 @@ class Controller(ABC):
     @abstractmethod
     def act(self, q: Tensor, q_star: Tensor, qdot: Tensor | None = None, active: Tensor | None = None) -> Tensor:
         """The control for the next interval: ``(B, m)``."""
-
-    def state_dict(self) -> dict[str, Tensor]:
-        """The controller's state, tensors only."""
-        return {}
-
-    def load_state_dict(self, state: dict[str, Tensor]) -> None:
-        """Restore what ``state_dict`` returned."""
 
 
 class SDSController(Controller):
@@ -66,7 +106,13 @@ class SDSController(Controller):
     ``act`` is a template: a subclass changes the compensation term, the increment of w over one
     control interval, by overriding ``compensation`` (and ``integrating``, whether w integrates at
     all), and keeps the rest of the update (velocity estimate, anti-windup, frozen elements, output).
+
+    ``forward(q, q_star, w, q_prev) -> (u, w_new)`` is the same control step as a pure function of
+    its inputs (no state read or written): what ``scripts/export.py`` exports with ``torch.export``.
     """
+
+    episode_keys = ("gain", "w", "q_prev")
+    exports_step = True
 
     def __init__(
         self,
@@ -89,22 +135,23 @@ class SDSController(Controller):
             raise ValueError(f"controller.velocity={velocity!r} is not known; allowed: {list(VELOCITY_SOURCES)}")
         if anti_windup and not clip:
             raise ValueError("controller.anti_windup=true needs controller.clip=true (it acts on saturation)")
+        super().__init__()
         self.model = model
         self.speed_field = speed_field
-        self.gain = gain_t
+        self.register_buffer("gain", gain_t)
         self._integrating = bool((gain_t > 0).any())  # read once here, never in the loop (no host sync)
         self.control_dt = float(control_dt)
         self.velocity = velocity
         self.clip = bool(clip)
         self.anti_windup = bool(anti_windup)
-        self.u_low = None if u_low is None else torch.as_tensor(u_low, dtype=torch.float64)
-        self.u_high = None if u_high is None else torch.as_tensor(u_high, dtype=torch.float64)
+        self.register_buffer("u_low", None if u_low is None else torch.as_tensor(u_low, dtype=torch.float64))
+        self.register_buffer("u_high", None if u_high is None else torch.as_tensor(u_high, dtype=torch.float64))
         finite = [t for t in (self.u_low, self.u_high) if t is not None and bool(torch.isfinite(t).any())]
         if self.clip and not finite:
             raise ValueError("controller.clip=true needs an actuator box: set plant.u_low and/or plant.u_high")
         self.needs_velocity = velocity == "exact"
-        self.w: Tensor | None = None
-        self.q_prev: Tensor | None = None
+        self.register_buffer("w", None)  # (B, m) the compensatory signal, set by reset
+        self.register_buffer("q_prev", None)  # (B, n) the last measured state (None before the first act)
 
     def reset(self, q0: Tensor) -> None:
         batch = q0.shape[0]
@@ -131,7 +178,8 @@ class SDSController(Controller):
     def integrating(self) -> bool:
         """Whether w integrates at all: some Λ > 0 (with Λ = 0 everywhere SDS is the static controller).
 
-        Decided when Λ is set (constructor, ``load_state_dict``), so ``act`` never reads a tensor back."""
+        Decided when Λ is set (constructor, ``load_episode_state`` / ``load_state_dict``), so ``act``
+        never reads a tensor back."""
         return self._integrating
 
     def compensation(self, q: Tensor, u_ff: Tensor, qdot_hat: Tensor) -> Tensor:
@@ -142,6 +190,17 @@ class SDSController(Controller):
         gain = self.gain.reshape(-1, 1) if self.gain.dim() == 1 else self.gain
         return self.control_dt * gain * (u_ff - self.model(q, qdot_hat))
 
+    def _increment(self, q: Tensor, u_ff: Tensor, w: Tensor, qdot_hat: Tensor) -> Tensor:
+        """``compensation`` with conditional integration (anti-windup) applied: the change of ``w``, ``(B, m)``."""
+        dw = self.compensation(q, u_ff, qdot_hat)
+        if self.anti_windup:
+            raw = u_ff + w
+            high = self.u_high if self.u_high is not None else torch.full_like(raw[0], torch.inf)
+            low = self.u_low if self.u_low is not None else torch.full_like(raw[0], -torch.inf)
+            windup = ((raw >= high) & (dw > 0)) | ((raw <= low) & (dw < 0))
+            dw = torch.where(windup, torch.zeros_like(dw), dw)
+        return dw
+
     def act(self, q: Tensor, q_star: Tensor, qdot: Tensor | None = None, active: Tensor | None = None) -> Tensor:
         if self.w is None:
             raise RuntimeError(f"{type(self).__name__}.act called before reset(q0)")
@@ -151,32 +210,35 @@ class SDSController(Controller):
             qdot_hat = (q - self.q_prev) / self.control_dt if self.velocity == "backward" else qdot
             if qdot_hat is None:
                 raise ValueError("controller.velocity='exact' needs the measured velocity from the rollout")
-            dw = self.compensation(q, u_ff, qdot_hat)
-            if self.anti_windup:
-                raw = u_ff + self.w
-                high = self.u_high if self.u_high is not None else torch.full_like(raw[0], torch.inf)
-                low = self.u_low if self.u_low is not None else torch.full_like(raw[0], -torch.inf)
-                windup = ((raw >= high) & (dw > 0)) | ((raw <= low) & (dw < 0))
-                dw = torch.where(windup, torch.zeros_like(dw), dw)
-            w_new = self.w + dw
+            w_new = self.w + self._increment(q, u_ff, self.w, qdot_hat)
             self.w = w_new if active is None else torch.where(active.unsqueeze(-1), w_new, self.w)
         u = self._saturate(u_ff + self.w)
         self.q_prev = q
         return u
 
-    def state_dict(self) -> dict[str, Tensor]:
-        state = {"gain": self.gain.clone()}
-        if self.w is not None:
-            state["w"] = self.w.clone()
-        if self.q_prev is not None:
-            state["q_prev"] = self.q_prev.clone()
-        return state
+    def forward(self, q: Tensor, q_star: Tensor, w: Tensor, q_prev: Tensor) -> tuple[Tensor, Tensor]:
+        """One control step as a pure function: ``(u, w_new)``, both ``(B, m)``, the numbers ``act`` gives.
 
-    def load_state_dict(self, state: dict[str, Tensor]) -> None:
-        self.gain = state["gain"].clone()
-        self._integrating = bool((self.gain > 0).any())
-        self.w = state["w"].clone() if "w" in state else None
-        self.q_prev = state["q_prev"].clone() if "q_prev" in state else None
+        ``q, q_star, q_prev: (B, n)`` the measured state, the set-point and the state measured one
+        control interval earlier; ``w: (B, m)`` the compensatory signal (zeros at the start). On the
+        first instant of an episode pass ``q_prev`` as NaN (``torch.full_like(q, float("nan"))``): there
+        is no velocity estimate yet and ``w`` is returned unchanged, as ``act`` does. The velocity is
+        the backward difference (``velocity="backward"``); with ``velocity="exact"`` pass ``q_prev``
+        as ``q − Δt_c q̇`` to give it the measured velocity. Rows are independent; no state of the
+        module is read or written, so this is what ``torch.export`` captures.
+        """
+        if not self.exports_step:
+            raise NotImplementedError(f"{type(self).__name__}: its control step is not SDS's pure step; use act")
+        u_ff = self.model(q, self.speed_field(q, q_star))
+        if not self.integrating:
+            return self._saturate(u_ff + w), w
+        started = torch.isfinite(q_prev).all(-1, keepdim=True)
+        qdot_hat = torch.where(started, (q - q_prev) / self.control_dt, torch.zeros_like(q))
+        w_new = torch.where(started, w + self._increment(q, u_ff, w, qdot_hat), w)
+        return self._saturate(u_ff + w_new), w_new
+
+    def _episode_loaded(self) -> None:
+        self._integrating = self.gain is not None and bool((self.gain > 0).any())
 
 
 class StaticController(SDSController):

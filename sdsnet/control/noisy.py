@@ -40,6 +40,7 @@ class NoisySDS(SDSController):
     """
 
     compilable = False  # it draws its noise inside act, from a CPU generator
+    exports_step = False  # its noise is drawn in act, not in forward
 
     def __init__(
         self,

@@ -70,7 +70,8 @@ class ControllerBank(Controller):
     """Several controllers in one batched rollout: controller ``i`` acts on the rows ``rows[i]``."""
 
     def __init__(self, controllers: list[Controller], rows: list[list[int]]) -> None:
-        self.controllers = controllers
+        super().__init__()
+        self.controllers = torch.nn.ModuleList(controllers)
         self.rows = [list(r) for r in rows]
         self.needs_velocity = any(c.needs_velocity for c in controllers)
 

@@ -167,6 +167,7 @@ class PlanSDS(Controller):
     """
 
     compilable = False
+    episode_keys = ("w", "q_prev")
 
     def __init__(
         self,
@@ -180,10 +181,11 @@ class PlanSDS(Controller):
     ) -> None:
         if readout not in PLAN_MODES:
             raise ValueError(f"PlanSDS: readout={readout!r}; allowed: {list(PLAN_MODES)}")
+        super().__init__()
         self.planner_map, self.sds_map, self.plan = planner_map, sds_map, plan
         self.readout, self.field_gain, self.gain, self.control_dt = readout, field_gain, gain, control_dt
-        self.w: torch.Tensor | None = None
-        self.q_prev: torch.Tensor | None = None
+        self.register_buffer("w", None)  # (B, m)
+        self.register_buffer("q_prev", None)  # (B, n)
 
     def reset(self, q0: torch.Tensor) -> None:
         self.w = torch.zeros(q0.shape[0], self.planner_map.m, dtype=q0.dtype, device=q0.device)

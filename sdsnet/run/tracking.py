@@ -137,7 +137,7 @@ class Tracking(Experiment):
         result = simulate(ctx.cfg, setup, generator=ctx.generator())
         title = f"{ctx.cfg.experiment.name}: {setup.perturbation.describe()}"
         metrics = tracking_outputs(ctx, setup, result, title)
-        ctx.checkpoint(setup.network, setup.controller.state_dict())
+        ctx.checkpoint(setup.network, setup.controller.episode_state())
         log.info("\n%s", format_table(metrics["runs"], setup.plant.state_names))
         log.info("%.3g env-steps/s", result.env_steps_per_s)
         return metrics

@@ -173,8 +173,8 @@ def columns(x: Tensor) -> Tensor:
 
 
 def columns_state(controller: Controller) -> None:
-    """The controller's state tensors (through its ``state_dict`` contract) laid out by ``columns``."""
-    controller.load_state_dict({key: columns(value) for key, value in controller.state_dict().items()})
+    """The controller's state tensors (through its ``episode_state`` contract) laid out by ``columns``."""
+    controller.load_episode_state({key: columns(value) for key, value in controller.episode_state().items()})
 
 
 def _noise_chunks(generator: torch.Generator | None, shape: tuple[int, ...], steps: int, like: Tensor):  # noqa: ANN202
