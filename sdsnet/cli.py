@@ -1,5 +1,5 @@
-"""Console entry points (``sdsnet-train``, ``sdsnet-evaluate``, ``sdsnet-analyze``, ``sdsnet-bench``,
-``sdsnet-aggregate``).
+"""Console entry points (``sdsnet-train``, ``sdsnet-evaluate``, ``sdsnet-analyze``, ``sdsnet-export``,
+``sdsnet-bench``, ``sdsnet-aggregate``).
 
 Each is a thin Hydra application over the configs shipped in the package (``pkg://sdsnet.conf``);
 the work is done by the plain functions of ``sdsnet.run``, which tests call without a subprocess.
@@ -72,6 +72,7 @@ def _entry(config_name: str, fn_name: str) -> Callable[[], None]:
 train = _entry("train", "train")
 evaluate = _entry("evaluate", "evaluate")
 analyze = _entry("analyze", "analyze")
+export = _entry("export", "export")  # a checkpoint's controller as a torch.export program (sdsnet/run/export.py)
 
 
 def bench() -> None:

@@ -119,10 +119,11 @@ class GNGSettings:
 
 
 def squared_distances(x: Tensor, prototypes: Tensor) -> Tensor:
-    """Squared distances of normalised ``x: (B, n)`` to every prototype ``(N, n)``: ``(B, N)`` (chunked)."""
+    """Squared distances of normalised ``x: (B, n)`` to every prototype ``(N, n)``: ``(B, N)`` (chunked
+    to bound memory; under ``torch.export`` in one piece, so the exported program takes any batch)."""
     big_n, n = prototypes.shape
     chunk = max(1, 2_000_000 // max(1, big_n * n))
-    if x.shape[0] <= chunk:
+    if torch.compiler.is_exporting() or x.shape[0] <= chunk:
         return _squared_distances(x, prototypes)
     return torch.cat([_squared_distances(x[k : k + chunk], prototypes) for k in range(0, x.shape[0], chunk)])
 
