@@ -4,6 +4,7 @@ loop, the compile time, and the online-learning throughput of every network, in 
     python scripts/bench.py [--n 1 1024 16384 65536] [--dtype float64 float32] [--impl eager compiled]
                             [--seconds 100] [--repeats 3] [--device cpu] [--out bench.json]
                             [--learning rbf cmac llm mlp pda] [--learning-batch 64 1024] [--no-compile-time]
+                            [--vector-env 1 1024 16384]
 
 Workload (SPEC §6): the Fig. 3 bioreactor closed loop — SDS (Λ = 1) with the mismatched analytic
 model γ̃ = γ/1.13, Euler dt = 0.01 s, control every 0.5 s; one env-step = one Euler substep of one
@@ -12,8 +13,12 @@ same controller. ``compiled`` is ``sim.compile=true`` (one ``torch.compile``-d k
 interval, its compile paid in a warm-up before the timing); ``compile_s`` is the wall time of a
 fresh process's first compiled rollout (N = 1024) with an empty Inductor cache (``cold``) and again
 with the cache it left (``warm``). Learning: pairs learnt per second by the online loop of the main
-job (SDS-controlled, simulation included; ``sdsnet.learnbench``). Medians of ``--repeats`` runs;
-every ratio is against the numpy loop measured in this same run.
+job (SDS-controlled, simulation included; ``sdsnet.learnbench``). Vector env (extra ``rl``): steps/s
+of ``gymnasium.make_vec("sdsnet/Bioreactor-v0", num_envs=N, vectorization_mode="vector_entry_point")``
+(one batched plant) against ``gymnasium.vector.SyncVectorEnv`` of N single ``PlantEnv`` s, one step =
+one control interval of one environment, a constant action; each timed over at least
+``VECTOR_MIN_S`` seconds. Medians of ``--repeats`` runs; every rollout ratio is against the numpy
+loop measured in this same run, every vector-env ratio against ``SyncVectorEnv`` at the same N.
 """
 
 from __future__ import annotations
@@ -44,6 +49,8 @@ SETPOINTS = ((0.1287, 0.8688), (0.1737, 0.7978))
 DT, CONTROL_DT, FIELD_GAIN, GAIN = 0.01, 0.5, 0.3, 1.0
 IMPLS = ("eager", "compiled")
 NETWORKS = ("rbf", "cmac", "llm", "mlp", "pda")
+VECTOR_MIN_S = 1.0  # each vector-env timing runs whole steps for at least this long
+U_HOLD = (0.8, 0.0)  # the constant action of the vector-env timing (keeps the bioreactor in its domain)
 
 
 def numpy_episode(seconds: float) -> np.ndarray:
@@ -116,6 +123,45 @@ def measure_learning(networks: list[str], batches: list[int], device: str) -> li
     return rows
 
 
+def _steps_per_s(env, n: int, repeats: int) -> float:  # noqa: ANN001 - a gymnasium VectorEnv
+    """Median env-steps/s (``n`` environments x control steps per second) of ``env.step`` with a constant action."""
+    env.reset(seed=0)
+    action = np.tile(np.asarray(U_HOLD, dtype=np.float32), (n, 1))
+    env.step(action)  # warm-up
+    rates = []
+    for _ in range(repeats):
+        steps, start = 0, time.perf_counter()
+        while steps == 0 or time.perf_counter() - start < VECTOR_MIN_S:
+            env.step(action)
+            steps += 1
+        rates.append(n * steps / (time.perf_counter() - start))
+    return statistics.median(rates)
+
+
+def measure_vector_env(sizes: list[int], repeats: int, device: str) -> list[dict]:
+    """Native batched vector env against ``SyncVectorEnv`` of single envs, at each N in ``sizes``."""
+    import gymnasium as gym
+
+    import sdsnet.envs  # noqa: F401 - registers the ids
+
+    rows = []
+    kwargs = {"episode_s": 1e6, "device": device}  # no episode ends inside a timing
+    gym.make("sdsnet/Bioreactor-v0", **kwargs).close()  # the first build loads the configs: not timed
+    for n in sizes:
+        start = time.perf_counter()
+        native = gym.make_vec("sdsnet/Bioreactor-v0", num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
+        native_build = time.perf_counter() - start
+        start = time.perf_counter()
+        sync = gym.vector.SyncVectorEnv([lambda: gym.make("sdsnet/Bioreactor-v0", **kwargs)] * n)
+        sync_build = time.perf_counter() - start
+        fast, slow = _steps_per_s(native, n, repeats), _steps_per_s(sync, n, repeats)
+        rows.append({"n": n, "native_steps_per_s": fast, "sync_steps_per_s": slow, "ratio": fast / slow,
+                     "native_build_s": native_build, "sync_build_s": sync_build})  # fmt: skip
+        native.close()
+        sync.close()
+    return rows
+
+
 def _parse() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--n", type=int, nargs="+", default=[1, 1024, 16384, 65536], help="batch sizes")
@@ -128,10 +174,19 @@ def _parse() -> argparse.Namespace:
     parser.add_argument("--learning", nargs="*", default=list(NETWORKS), help="networks whose learning to time")
     parser.add_argument("--learning-batch", type=int, nargs="+", default=[64, 1024], help="learning batch sizes")
     parser.add_argument("--no-compile-time", action="store_true", help="skip the cold / warm compile probes")
+    parser.add_argument("--vector-env", type=int, nargs="*", default=[1, 1024, 16384],
+                        help="gymnasium vector-env sizes (extra rl; none: skip)")  # fmt: skip
     parser.add_argument("--probe-compile", type=int, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.seconds <= 0 or args.repeats < 1 or min(args.n) < 1 or min(args.learning_batch) < 1:
         parser.error("--seconds must be > 0, --repeats >= 1, every --n and --learning-batch >= 1")
+    if args.vector_env and min(args.vector_env) < 1:
+        parser.error(f"--vector-env {min(args.vector_env)}: every size must be >= 1")
+    if args.vector_env:
+        try:
+            import gymnasium  # noqa: F401
+        except ImportError:
+            parser.error('--vector-env needs gymnasium (pip install -e ".[rl]"); --vector-env with no sizes skips it')
     unknown = sorted(set(args.learning) - set(NETWORKS))
     if unknown:
         parser.error(f"--learning {unknown[0]}: not a network; allowed: {list(NETWORKS)}")
@@ -169,6 +224,7 @@ def main() -> None:
                 )  # fmt: skip
     compile_s = {} if args.no_compile_time or "compiled" not in args.impl else compile_time(args.device, args.dtype[0])
     learning = measure_learning(args.learning, args.learning_batch, args.device) if args.learning else []
+    vector = measure_vector_env(args.vector_env, args.repeats, args.device) if args.vector_env else []
 
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, episode = {env_steps} env-steps")
     print(f"{'method':<40} {'N':>7} {'env-steps/s':>12} {'ratio':>9}")
@@ -181,7 +237,16 @@ def main() -> None:
         print(f"compile (a fresh process's first compiled rollout): cold {cold:.1f} s, warm {warm:.1f} s")
     for r in learning:
         print(f"learning {r['network']:<6} batch {r['batch']:>5}: {r['pairs_per_s']:.3g} pairs/s")
-    payload = {"baseline_env_steps_per_s": baseline, "results": results, "learning": learning, "compile_s": compile_s}
+    for r in vector:
+        print(
+            f"vector env N={r['n']:>6}: native {r['native_steps_per_s']:.3g} steps/s, SyncVectorEnv "
+            f"{r['sync_steps_per_s']:.3g} steps/s, {r['ratio']:.1f}x (built in {r['native_build_s']:.2g} s / "
+            f"{r['sync_build_s']:.2g} s)"
+        )
+    payload = {
+        "baseline_env_steps_per_s": baseline, "results": results, "learning": learning, "compile_s": compile_s,
+        "vector_env": vector,
+    }  # fmt: skip
     assert all(math.isfinite(r["env_steps_per_s"]) for r in results)
     Path(args.out).write_text(json.dumps(payload, indent=2) + "\n")
     print(f"wrote {args.out}")
