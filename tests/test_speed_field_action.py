@@ -7,6 +7,7 @@ a checkpoint's network loads, bad keywords are named, and ``sdsnet.envs`` needs 
 from __future__ import annotations
 
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -160,7 +161,12 @@ def test_checkpoint_loads_the_saved_network(tmp_path):
 
 
 def test_every_plant_takes_the_wrapper_with_its_task_gain():
+    from gymnasium.utils.env_checker import check_env
+
     for env_id in sdsnet.envs.ENV_IDS:
+        with warnings.catch_warnings():  # the checker's advice (a wrapped env, an unnormalised Box) is noise here
+            warnings.simplefilter("ignore")
+            check_env(SpeedFieldAction(gym.make(env_id).unwrapped), skip_render_check=True)
         env = SpeedFieldAction(gym.make(env_id), v_bound=2.0)
         n = env.unwrapped.nominal_plant.n
         assert env.action_space.shape == (n,) and np.all(env.action_space.high == 2.0)

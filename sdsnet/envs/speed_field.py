@@ -232,15 +232,18 @@ def _velocity_box(layer: SpeedFieldLayer, dtype: np.dtype) -> spaces.Box:
     return spaces.Box(-bound, bound, dtype=dtype)
 
 
-class SpeedFieldAction(gym.Wrapper):
+class SpeedFieldAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """``PlantEnv`` with the desired velocity ``v: (n,)`` as the action (module docstring).
 
     ``SpeedFieldAction(env, model="analytic", checkpoint=None, gain=None, feedback=True, learn=False,
-    v_bound=1.0)``; ``layer`` is the ``SpeedFieldLayer`` (its ``model``, ``controller``, ``w``).
+    v_bound=1.0)``; ``layer`` is the ``SpeedFieldLayer`` (its ``model``, ``controller``, ``w``). The
+    keywords are recorded in ``env.spec`` (gymnasium's ``RecordConstructorArgs``), so ``gymnasium.make(spec)``
+    rebuilds the wrapped env (with the same model object).
     """
 
     def __init__(self, env: gym.Env, **kwargs: Any) -> None:  # noqa: ANN401
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self, **kwargs)
+        gym.Wrapper.__init__(self, env)
         self.layer = _layer(env, kwargs, "SpeedFieldAction", (PlantEnv,))
         self._n = self.layer.nominal.n
         self.action_space = _velocity_box(self.layer, env.observation_space.dtype)
