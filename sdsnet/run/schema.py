@@ -24,6 +24,7 @@ MODULES = (
     "sdsnet.run.pda_obstacles",
     "sdsnet.run.pda_bioreactor",
     "sdsnet.run.param_efficiency",
+    "sdsnet.run.learn_compare",
 )
 
 _registered = False
