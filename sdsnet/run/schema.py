@@ -20,6 +20,7 @@ MODULES = (
     "sdsnet.run.compare",
     "sdsnet.run.sp_arm",
     "sdsnet.run.gain_study",
+    "sdsnet.run.uub",
     "sdsnet.run.noise_study",
     "sdsnet.run.pda_obstacles",
     "sdsnet.run.pda_bioreactor",
