@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import hydra
 import pytest
 import torch
@@ -79,7 +81,8 @@ def _check_cell(tmp_path, cells: dict, network: str, seed: int) -> None:
         learn = objects["experiment"]
         history = learn.learner.history
         for key in ("track/rms_error_pct/c1", "learn/network_error_rel", "learn/sp_lambda_min"):
-            assert [r[key] for r in cell.rows] == history[key], (arm, key)  # every learning episode, exactly
+            ours = [r[key] for r in cell.rows]  # every learning episode, exactly (NaN: every plant diverged)
+            assert json.dumps(ours) == json.dumps(history[key]), (arm, key)
         state = dict(learn.network.state_dict())
         for key, value in cell.model.state_dict().items():  # the learnt network, bit for bit
             assert torch.equal(value, state[key]), (arm, key)
@@ -113,7 +116,7 @@ def test_a_cell_is_the_standalone_main_job(tmp_path):
         assert f["worst_abs_e1_pct"]["values"] == [max(abs(p[0]) for p in errors)]
 
 
-@pytest.mark.slow  # every learned network, two seeds, both arms against their standalone runs (~25 s)
+@pytest.mark.slow  # every learned network, two seeds, both arms against their standalone runs (~60 s, 2 loaded cores)
 def test_every_network_cell_is_the_standalone_main_job(tmp_path):
     names = learned_options()
     _, cells = _compare(tmp_path, names, [0, 2])
