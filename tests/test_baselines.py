@@ -170,6 +170,12 @@ SMALL_ARM = (
 )
 
 
+SMALL_LEARNING = (  # the main job's learning at a small budget (2 episodes of 4 plants, 10 s)
+    "experiment.fel.train_overrides=['experiment.train.episodes=2','experiment.train.batch=4',"
+    "'experiment.train.episode_s=10.0','experiment.train.progress=false']"
+)
+
+
 @pytest.fixture(scope="module")
 def small_compare(tmp_path_factory):
     out = tmp_path_factory.mktemp("compare")
@@ -178,7 +184,8 @@ def small_compare(tmp_path_factory):
             "experiment=compare",
             "experiment.controllers=[static,sds,pi,dob,tdc]",
             SMALL_ARM,
-            "experiment.fel.pretrain_samples=500",
+            SMALL_LEARNING,
+            "experiment.fel.feedback_gains=[0.5,1.0]",
             "output.checkpoint=false",
         ],
         out,
@@ -193,7 +200,7 @@ def test_compare_runner_small(small_compare):
     metrics, _, out = small_compare
     assert_no_nan(metrics)
     table = {(r["benchmark"], r["controller"]): r for r in metrics["table"]}
-    assert len(table) == 12
+    assert len(table) == 13
     fig3 = {k: table[("fig3", k)] for k in ("static", "sds", "pi", "dob", "tdc")}
     assert fig3["static"]["phase_end_error"][0] == pytest.approx(47.13, abs=0.5)  # SPEC §1.6 (|−47.13 %|)
     for k in ("sds", "pi", "dob"):
@@ -201,9 +208,21 @@ def test_compare_runner_small(small_compare):
     arm = {k: table[("arm_grasp", k)] for k in ("static", "sds", "pi", "dob", "tdc")}
     for k in ("sds", "pi", "dob", "tdc"):
         assert arm[k]["peak_deviation"] < 0.6 * arm["static"]["peak_deviation"], k
-    assert table[("fig3", "sds_learned_rbf")]["diverged"] == 0
-    fel = table[("fig3", "fel_learned_rbf")]
-    assert fel["fel_updates"] > 0 and fel["u_fb_norm_end"] is not None
+    learned = "fig3, perturbation=task"  # the online-learnt rows: evaluated on the plant 13 % off in γ
+    sds = table[(learned, "sds_rbf")]
+    assert sds["diverged"] == 0 and sds["model"].startswith("rbf learnt online under SDS (main job: 2 episodes x 4")
+    assert sds["training"]["episodes"] == 2 and sds["training"]["network_error_rel"] < 0.5
+    for k in ("0.5", "1"):
+        fel = table[(learned, f"fel_rbf_k{k}")]
+        assert fel["model"].startswith(f"rbf learnt online by FEL, k = {k} (1 babbling episode(s), then FEL")
+        assert fel["fel_updates"] > fel["training"]["fel_updates"] > 0  # FEL learnt while training, and goes on
+    sweep = metrics["fel_sweep"]
+    assert [e["feedback_gain"] for e in sweep["gains"]] == [0.5, 1.0]
+    ok = [e for e in sweep["gains"] if e["worst_phase_end_error"] is not None]
+    if ok:
+        best = min(ok, key=lambda e: e["worst_phase_end_error"])
+        assert sweep["best"] == best["controller"] and sweep["best_feedback_gain"] == best["feedback_gain"]
+    assert table[("fig3", "sds")]["model"] == "analytic (model.gamma×0.8849557522123894)"
     assert (out / "compare.md").read_text().startswith("| benchmark |")
     assert (out / "compare.png").is_file() and (out / "config.yaml").is_file()
     assert not (out / "checkpoint.pt").exists()  # output.checkpoint=false: no checkpoint
@@ -244,7 +263,7 @@ def test_compare_benchmarks_are_the_shipped_experiments(small_compare):
 def test_compare_rows_go_through_simulate(tmp_path):
     """sim.measurement_noise reaches the benchmark rollouts (they run through builders.simulate)."""
     base = ["experiment=compare", "experiment.controllers=[sds]", "~experiment.benchmarks.arm_grasp", "debug=smoke"]
-    base.append("experiment.fel.controllers=[sds]")
+    base += ["experiment.fel.controllers=[sds]", "experiment.fel.learn=offline"]
     clean, _ = train(compose_cfg(base, tmp_path / "clean"), tmp_path / "clean")
     noisy, _ = train(compose_cfg([*base, "sim.measurement_noise=0.001"], tmp_path / "noisy"), tmp_path / "noisy")
     assert len(clean["table"]) == 2
@@ -288,12 +307,17 @@ def test_compare_rejects_unknown_controller(tmp_path):
         ("+experiment.benchmarks.fig3.overridez=[]", r"benchmarks\.fig3: unknown key\(s\) \['overridez'\]"),
         ("experiment.fel.benchmark=gain", r"experiment\.fel\.benchmark='gain'"),
         ("experiment.fel.controllers=[sds,lqr]", r"experiment\.fel: unknown controller\(s\) \['lqr'\]"),
-        ("experiment.fel.network._target_=sdsnet.models.analytic.AnalyticInverse", r"needs a learned network"),
+        ("experiment.fel.learn=offline experiment.fel.network._target_=sdsnet.models.analytic.AnalyticInverse",
+         r"needs a learned network"),
+        ("experiment.fel.learn=sometimes", r"experiment\.fel\.learn='sometimes' is not known; allowed: \['online'"),
+        ("experiment.fel.network_option=analytic", r"experiment\.fel\.network_option=analytic: needs a learned"),
+        ("experiment.fel.network_option=lwpr2", r"experiment\.fel\.network_option='lwpr2'; allowed: \["),
+        ("experiment.fel.feedback_gains=[1.0,-2.0]", r"experiment\.fel\.feedback_gains=\[1.0, -2.0\]: one or more"),
         ("experiment.controllers=[fel]", r"needs a learned model"),
     ],
 )
 def test_compare_bad_config_fails_before_running(override, match, tmp_path):
-    cfg = compose_cfg(["experiment=compare", override], tmp_path)
+    cfg = compose_cfg(["experiment=compare", *override.split(" ")], tmp_path)
     with pytest.raises(ValueError, match=match):
         prepare(cfg)
     assert not (tmp_path / "metrics.json").exists()

@@ -6,14 +6,29 @@ speed-field error, a first-order disturbance observer, time-delay control) — o
 ``experiment.benchmarks``: a shipped experiment (``experiment=fig3``: the bioreactor, model γ/1.13;
 ``experiment=arm_grasp``: a 2 kg payload the model never knows) composed with its ``overrides``, whose
 experiment class runs the controllers in one batched rollout (its ``benchmark`` method), so the
-numbers are those of the same protocol. With learned networks (``experiment.fel``: an RBF fitted
-offline to the benchmark's approximate model), feedback-error learning (``conf/controller/fel.yaml``)
-beside SDS. One table in ``metrics.json["table"]``, ``compare.md`` and ``compare.png``.
+numbers are those of the same protocol. With learned networks (``experiment.fel``), feedback-error
+learning (``conf/controller/fel.yaml``) beside SDS, each with a network it learnt itself:
+
+* ``fel.learn: online`` (default): the SDS row's network is the main job's — ``experiment=learn_bioreactor
+  network=<fel.network_option>`` with this run's seed (what ``python scripts/train.py network=<option>``
+  learns); each FEL row's network is a fresh copy of the same network with the same motor-babbling
+  episodes, then learnt by FEL from its own feedback-error signal over the rest of the same budget
+  (the same start and set-point boxes, episode length and batch). FEL's feedback gain is swept over
+  ``fel.feedback_gains``; every gain is a row (``fel_<option>_k<gain>``) and ``metrics["fel_sweep"]``
+  names the best (the smallest worst phase-end error among those that did not diverge). The rows are
+  evaluated on ``fel.benchmark`` composed with ``fel.overrides`` (default ``perturbation=task``: the
+  plant 13 % off in γ, as the main job evaluates), against SDS on that plant's exact model.
+* ``fel.learn: offline``: the old rows — ``fel.network`` fitted offline to the benchmark's (approximate)
+  model, one FEL gain.
+
+Every row says what its model is (``model``). One table in ``metrics.json["table"]``, ``compare.md``
+and ``compare.png``.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Optional
@@ -48,16 +63,23 @@ COLUMNS = {
 }
 
 
+LEARN_MODES = ("online", "offline")
+
+
 @dataclass
 class LearnedRows:
-    """``experiment.fel``: controllers with their own copy of a learned network fitted offline to the
-    benchmark's model, each compared with ``reference`` on the exact model (rows ``<controller>_<label>``;
-    ``controllers: []``: none)."""
+    """``experiment.fel``: controllers with their own copy of a learned network, each compared with
+    ``reference`` on the exact model (module docstring; ``controllers: []``: none)."""
 
     benchmark: str = "fig3"  # one of experiment.benchmarks
     controllers: list[str] = field(default_factory=lambda: ["sds", "fel"])  # conf/controller/ options; []: none
     reference: str = "sds"  # the controller on the exact model that the rows deviate from
-    label: str = "learned_rbf"
+    learn: str = "online"  # online: learnt from interaction (module docstring) | offline: fitted to the model
+    network_option: str = "rbf"  # learn=online: the conf/network/ option the main job learns
+    train_overrides: list[str] = field(default_factory=list)  # learn=online: keys over experiment=learn_bioreactor
+    overrides: list[str] = field(default_factory=lambda: ["perturbation=task"])  # learn=online: over the benchmark
+    feedback_gains: list[float] = field(default_factory=lambda: [0.25, 0.5, 1.0, 2.0, 4.0])  # FEL's k, swept
+    label: str = "learned_rbf"  # learn=offline: row suffix
     region_low: Optional[list[float]] = None  # noqa: UP007, UP045 - null: the benchmark's task region
     region_high: Optional[list[float]] = None  # noqa: UP007, UP045
     pretrain_samples: int = 4000  # offline fit to the benchmark's model over the region
@@ -100,13 +122,16 @@ def format_table(rows: list[dict]) -> str:
     def cell(v: float | None, fmt: str = ".4g") -> str:
         return "—" if v is None else format(v, fmt)
 
-    head = "| benchmark | controller | phase-end error | settle time (s) | peak deviation | after release | diverged |"
-    lines = [head, "|---|---|---|---|---|---|---|"]
+    head = (
+        "| benchmark | controller | model | phase-end error | settle time (s) | peak deviation | after release "
+        "| diverged |"
+    )
+    lines = [head, "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         pe = " / ".join(cell(v) for v in r["phase_end_error"])
         st = " / ".join(cell(v, ".2f") for v in r["settle_time_s"])
         lines.append(
-            f"| {r['benchmark']} | {r['controller']} | {pe} {r['unit']} | {st} "
+            f"| {r['benchmark']} | {r['controller']} | {r.get('model', '')} | {pe} {r['unit']} | {st} "
             f"| {cell(r['peak_deviation'])} {r['unit']} | {cell(r['peak_deviation_after_release'])} | {r['diverged']} |"
         )
     return "\n".join(lines)
@@ -148,7 +173,7 @@ class Compare(Experiment):
             self._prepare_learned(exp.fel)
 
     # ------------------------------------------------------------------------------ building
-    def _benchmark_experiment(self, cfg: DictConfig, name: str, overrides: list[str]) -> Experiment:
+    def _benchmark_experiment(self, cfg: DictConfig, name: str, overrides: list[str], store: bool = True) -> Experiment:
         shipped = group_options("experiment")
         if name not in shipped:
             raise ValueError(
@@ -161,7 +186,9 @@ class Compare(Experiment):
                 f"experiment.benchmarks.{name}: experiment={name} ({cls.__name__}) cannot run a set of "
                 f"controllers; allowed: experiments of {benchmark_classes()}"
             )
-        experiment = self.experiments[name] = make_experiment(composed)
+        experiment = make_experiment(composed)
+        if store:
+            self.experiments[name] = experiment
         return experiment
 
     def _controller(self, bench: DictConfig, name: str) -> DictConfig:
@@ -184,6 +211,11 @@ class Compare(Experiment):
         unknown = sorted(set(spec.controllers) - set(options)) + ([] if spec.reference in options else [spec.reference])
         if unknown:
             raise ValueError(f"experiment.fel: unknown controller(s) {unknown}; allowed: {options}")
+        if spec.learn not in LEARN_MODES:
+            raise ValueError(f"experiment.fel.learn={spec.learn!r} is not known; allowed: {list(LEARN_MODES)}")
+        if spec.learn == "online":
+            self._prepare_online(spec)
+            return
         node = OmegaConf.create(OmegaConf.to_container(spec.network, resolve=True))
         if "_target_" not in node or not is_learned(node):
             raise ValueError("experiment.fel.network: needs a learned network config (_target_: ...)")
@@ -193,6 +225,7 @@ class Compare(Experiment):
         nominal = build_plant(bench, device, dtype)
         low = list(spec.region_low if spec.region_low is not None else bench.task.region_low)
         high = list(spec.region_high if spec.region_high is not None else bench.task.region_high)
+        kind = str(node._target_).rsplit(".", 1)[-1]
         for _ in spec.controllers:  # each controller its own copy of the network
             net = instantiate_checked(
                 node, "experiment.fel.network", n=nominal.n, m=nominal.m, region_low=low, region_high=high
@@ -203,11 +236,60 @@ class Compare(Experiment):
             for n, net in zip(spec.controllers, self.nets)
         ]
         self.region = (low, high)
+        self.learned_models = {
+            c.label: f"{kind} fitted offline to the benchmark's model ({int(spec.pretrain_samples)} samples)"
+            for c in contenders
+        }
         self.learned = self._prepare(spec.benchmark, experiment, contenders, self._controller(bench, spec.reference))
+
+    def _prepare_online(self, spec: DictConfig) -> None:
+        """``fel.learn=online``: one main-job learner per row (each its own network), the evaluation benchmark."""
+        networks = group_options("network")
+        if spec.network_option not in networks:
+            raise ValueError(f"experiment.fel.network_option={spec.network_option!r}; allowed: {networks}")
+        from sdsnet.run.config import group_config
+
+        if not is_learned(group_config("network", spec.network_option)):
+            raise ValueError(f"experiment.fel.network_option={spec.network_option}: needs a learned network")
+        gains = [float(k) for k in spec.feedback_gains]
+        if "fel" in spec.controllers and (not gains or not all(math.isfinite(k) and k > 0 for k in gains)):
+            raise ValueError(f"experiment.fel.feedback_gains={gains}: one or more finite gains > 0")
+        cfg = self.cfg
+        train_ov = [f"network={spec.network_option}", *[str(o) for o in spec.train_overrides]]
+        bench_ov = [*self._benchmark_overrides(spec.benchmark), *[str(o) for o in spec.overrides]]
+        evaluation = self.evaluation = self._benchmark_experiment(cfg, str(spec.benchmark), bench_ov, store=False)
+        bench = evaluation.cfg
+        opt = spec.network_option
+        self.learners: dict[str, tuple[Experiment, float | None]] = {}  # row label -> (Learn experiment, FEL k)
+        contenders = []
+        for name in spec.controllers:
+            for k in gains if name == "fel" else [None]:
+                label = f"{name}_{opt}" if k is None else f"{name}_{opt}_k{k:g}"
+                if label in self.learners:
+                    raise ValueError(f"experiment.fel.controllers: {name} twice")
+                learn = make_experiment(compose_benchmark(cfg, "learn_bioreactor", train_ov))
+                keys = {} if k is None else {"feedback_gain": k}
+                contenders.append(Contender(label, controller_config(bench, name, keys), model=learn.network))
+                self.learners[label] = (learn, k)
+                self.nets.append(learn.network)
+        s = next(iter(self.learners.values()))[0].settings
+        budget = f"{s.episodes} episodes x {s.batch} plants x {s.episode_s:g} s, seed {int(cfg.seed)}"
+        self.learned_models = {
+            label: f"{opt} learnt online under SDS (main job: {budget})" if k is None
+            else f"{opt} learnt online by FEL, k = {k:g} ({s.babble_episodes} babbling episode(s), then FEL; {budget})"
+            for label, (_, k) in self.learners.items()
+        }  # fmt: skip
+        self.learned = self._prepare(
+            spec.benchmark, evaluation, contenders, controller_config(bench, spec.reference, None)
+        )
+
+    def _benchmark_overrides(self, name: str) -> list[str]:
+        spec = (OmegaConf.to_container(self.cfg.experiment.benchmarks, resolve=True) or {}).get(name) or {}
+        return [str(o) for o in spec.get("overrides", [])]
 
     # ------------------------------------------------------------------------------ running
     def _pretrain(self, ctx: RunContext) -> None:
-        """Fit every learned network offline to the benchmark's model on random states of the region."""
+        """``fel.learn=offline``: fit every learned network to the benchmark's model on random states of the region."""
         spec = ctx.cfg.experiment.fel
         experiment = self.experiments[spec.benchmark]
         model, (device, dtype) = experiment.network, runtime(experiment.cfg)
@@ -220,6 +302,27 @@ class Compare(Experiment):
             target = model(q, qdot)
             for net in self.nets:
                 net.update(q, qdot, target)
+
+    def _learn_online(self, ctx: RunContext) -> dict[str, dict]:
+        """``fel.learn=online``: every row's network learns; returns ``{label: training summary}``."""
+        out = {}
+        for label, (learn, k) in self.learners.items():
+            t0 = time.perf_counter()
+            learner, s = learn.learner, learn.settings
+            if k is None:  # the main job's loop: SDS produces the pairs
+                diverged = 0
+                while learner.episode < s.episodes:
+                    diverged += int(learner.run_episode()["track/diverged"])
+                summary = {"episodes": learner.episode, "diverged_plants": diverged}
+            else:  # the same babbling, then FEL learns from its own feedback error over the rest of the budget
+                while learner.episode < min(s.babble_episodes, s.episodes):
+                    learner.run_episode()
+                summary = train_fel(learn, k, ctx.generator(f"fel_train_{label}"))
+            probe = learner.probe.measure(learn.network)
+            summary.update({k2: clean(v) for k2, v in probe.items()}, wall_s=round(time.perf_counter() - t0, 3))
+            out[label] = summary
+            log.info("learnt %s: %s", label, summary)
+        return out
 
     def run(self, ctx: RunContext) -> dict:
         start = time.perf_counter()
@@ -234,21 +337,33 @@ class Compare(Experiment):
 
         for name, prepared in self.prepared.items():
             t0 = time.perf_counter()
-            add(name, prepared.run(ctx.generator()))
+            out = prepared.run(ctx.generator())
+            model = model_text(self.experiments[name])
+            out.rows[:] = [{**r, "model": model} for r in out.rows]
+            add(name, out)
             log.info("benchmark %s: %.1f s", name, time.perf_counter() - t0)
+        extra: dict[str, Any] = {}
         if self.learned is not None:
-            self._pretrain(ctx)
+            spec = ctx.cfg.experiment.fel
+            training = self._learn_online(ctx) if spec.learn == "online" else self._pretrain(ctx)
             out = self.learned.run(ctx.generator())
             for row, net in zip(out.rows, self.nets):
+                row["model"] = self.learned_models[row["controller"]]
                 stats = getattr(self.learned.controllers[row["controller"]], "stats", None) or {}
                 if "u_fb_norm" in stats:  # a controller that learns from its feedback command (FEL)
                     row["u_fb_norm_end"] = clean(stats["u_fb_norm"])
                     row["fel_updates"] = int(getattr(net, "updates", torch.tensor(0)))
-            add(str(ctx.cfg.experiment.fel.benchmark), out)
+                if training:
+                    row["training"] = training[row["controller"]]
+            if spec.learn == "online":
+                out.rows[:] = [{**r, "benchmark": f"{r['benchmark']}, {', '.join(spec.overrides)}"} for r in out.rows]
+                extra["fel_sweep"] = fel_sweep(out.rows, self.learners)
+            add(f"{spec.benchmark}_learned" if spec.learn == "online" else str(spec.benchmark), out)
         metrics = {
             "experiment": str(ctx.cfg.experiment.name),
             "table": table,
             "columns": dict(COLUMNS),
+            **extra,
             "wall_s": round(time.perf_counter() - start, 3),
         }
         text = format_table(table)
@@ -269,6 +384,60 @@ class Compare(Experiment):
 
     def objects(self) -> dict[str, Any]:
         return {"experiment": self, "benchmarks": self.experiments, "prepared": self.prepared, "nets": self.nets}
+
+
+def model_text(experiment: Experiment) -> str:
+    """What a benchmark's rows control with: the analytic model of the nominal plant and its mismatch."""
+    setup = getattr(experiment, "setup", None)
+    perturbation = getattr(setup, "perturbation", None)
+    text = perturbation.describe() if perturbation is not None else "see the benchmark's config"
+    return f"analytic ({text})"
+
+
+def train_fel(learn: Experiment, gain: float, gen: torch.Generator) -> dict:
+    """FEL learning ``learn.network`` online over the episodes of ``learn``'s budget that remain after its
+    babbling: episodes of ``batch`` plants from the start box towards set-points of the set-point box,
+    FEL (``conf/controller/fel.yaml``, feedback gain ``gain``) updating the network from its own
+    feedback-error signal inside ``act``. Returns ``{"episodes", "diverged_plants", "fel_updates"}``."""
+    from sdsnet.run.builders import build_controller
+    from sdsnet.sim import Protocol, rollout
+
+    learner, s, cfg = learn.learner, learn.settings, learn.cfg
+    nominal = learner.nominal
+    node = controller_config(cfg, "fel", {"feedback_gain": float(gain)})
+    controller = build_controller(node, learn.network, learner.control_dt, nominal)
+
+    def box(low: list[float], high: list[float]) -> torch.Tensor:
+        lo, hi = (torch.as_tensor(x, dtype=nominal.dtype) for x in (low, high))
+        return (lo + (hi - lo) * torch.rand(s.batch, lo.numel(), generator=gen, dtype=nominal.dtype)).to(nominal.device)
+
+    diverged = 0
+    while learner.episode < s.episodes:
+        protocol = Protocol(
+            q0=box(s.start_low, s.start_high), setpoints=box(s.setpoint_low, s.setpoint_high).unsqueeze(0),
+            phase_s=s.episode_s, dt=learner.dt, control_dt=learner.control_dt, integrator=learner.integrator,
+        )  # fmt: skip
+        result = rollout(nominal, controller, protocol, compile=False)
+        diverged += int(result.diverged.sum())
+        learner.episode += 1
+    return {"episodes": learner.episode, "diverged_plants": diverged, "fel_updates": int(learn.network.updates)}
+
+
+def fel_sweep(rows: list[dict], learners: dict[str, tuple[Experiment, float | None]]) -> dict:
+    """The FEL rows by feedback gain and the best: the smallest worst phase-end error, diverged rows last."""
+    entries = []
+    for row in rows:
+        k = learners[row["controller"]][1]
+        if k is None:
+            continue
+        errs = row["phase_end_error"]
+        worst = None if row["diverged"] or any(e is None for e in errs) else max(errs)
+        entries.append({"feedback_gain": k, "controller": row["controller"], "worst_phase_end_error": worst,
+                        "diverged": row["diverged"]})  # fmt: skip
+    ok = [e for e in entries if e["worst_phase_end_error"] is not None]
+    best = min(ok, key=lambda e: e["worst_phase_end_error"]) if ok else None
+    return {"gains": entries, "best": None if best is None else best["controller"],
+            "best_feedback_gain": None if best is None else best["feedback_gain"]}  # fmt: skip
 
 
 def compare_figure(curves: dict[str, dict[str, tuple]], plants: dict[str, object]) -> plt.Figure:
