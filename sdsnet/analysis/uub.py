@@ -232,8 +232,8 @@ def sign_proper_centre(
     low: Sequence[float],
     high: Sequence[float],
     amplitude: Sequence[float],
-    points: int = 21,
-    angles: int = 64,
+    points: int = 11,
+    angles: int = 32,
 ) -> tuple[list[float], float]:
     """Where to put an ellipse of semi-axes ``amplitude`` inside the box ``[low, high]`` so that the model
     is most sign-proper along it: the centre (on a ``points`` × ``points`` grid of the centres that keep

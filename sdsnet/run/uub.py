@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar, Optional
 
 import torch
+from hydra.utils import get_class
 from omegaconf import MISSING, DictConfig, OmegaConf
 from tqdm import tqdm
 
@@ -152,9 +153,10 @@ class UltimateBound(Experiment):
             )
         if float(cfg.sim.get("measurement_noise", 0.0)) != 0.0:
             raise ValueError(f"sim.measurement_noise={cfg.sim.measurement_noise}: the bound is noise-free (allowed: 0)")
-        if not is_subclass_path(cfg.controller.get("_target_"), SDSController):
-            target = cfg.controller.get("_target_")
-            raise ValueError(f"controller._target_={target}: the theorem is SDS's (controller=sds)")
+        target = cfg.controller.get("_target_")
+        if not (is_subclass_path(target, SDSController) and get_class(str(target)) is SDSController):
+            raise ValueError(f"controller._target_={target}: the theorem is SDS's (controller=sds; its velocity, "
+                             "clip and anti_windup are used, the gains are the study's)")  # fmt: skip
         points = exp.points
         if isinstance(points, bool) or not isinstance(points, int) or points < 2:
             raise ValueError(f"experiment.points={points!r} must be an integer >= 2 (the slope needs 2 gains)")
@@ -201,14 +203,14 @@ class UltimateBound(Experiment):
         nominal = instantiate_checked(plant_node, f"experiment.{key}.plant", dtype=torch.float64, device=self.device)
         if nominal.n != 2:
             raise ValueError(f"experiment.{key}.plant={option}: the ellipse needs 2 states, the plant has {nominal.n}")
-        mismatch = ParameterMismatch(
-            spec["model_params"], spec["model_scale"], spec["plant_params"], spec["plant_scale"]
-        )
         try:
+            mismatch = ParameterMismatch(
+                spec["model_params"], spec["model_scale"], spec["plant_params"], spec["plant_scale"]
+            )
             mismatch.validate(nominal)
             plant = nominal.with_params(**mismatch.plant_params(nominal))
-        except ValueError as exc:
-            raise ValueError(f"experiment.{key}: {exc}") from exc
+        except ValueError as exc:  # the mismatch's keys are this case's: no "perturbation." prefix
+            raise ValueError(f"experiment.{key}: {str(exc).replace('perturbation.', '')}") from exc
         amplitude = _pair(f"{key}.amplitude", spec["amplitude"])
         if min(amplitude) <= 0:
             raise ValueError(f"experiment.{key}.amplitude={amplitude} must be > 0")
@@ -399,4 +401,3 @@ class UltimateBound(Experiment):
 
     def objects(self) -> dict[str, Any]:
         return {"experiment": self, "network": None, "cases": self.cases}
-

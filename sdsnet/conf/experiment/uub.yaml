@@ -111,13 +111,13 @@ experiment:
     learn.train.episode_s: 2.0
     learn.train.grid_points: 3
     learn.train.progress: false
-    cases.linear.omega: 2.0
-    cases.linear.settle_s: 0.5
-    cases.linear_skew.omega: 2.0
-    cases.linear_skew.settle_s: 0.5
-    cases.bioreactor.omega: 2.0
-    cases.bioreactor.settle_s: 0.5
-    cases.rbf.omega: 2.0
-    cases.rbf.settle_s: 0.5
-    cases.pda.omega: 2.0
-    cases.pda.settle_s: 0.5
+    cases.linear.omega: 10.0
+    cases.linear.settle_s: 0.1
+    cases.linear_skew.omega: 10.0
+    cases.linear_skew.settle_s: 0.1
+    cases.bioreactor.omega: 10.0
+    cases.bioreactor.settle_s: 0.1
+    cases.rbf.omega: 10.0
+    cases.rbf.settle_s: 0.1
+    cases.pda.omega: 10.0
+    cases.pda.settle_s: 0.1
