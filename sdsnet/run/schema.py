@@ -26,6 +26,7 @@ MODULES = (
     "sdsnet.run.pda_bioreactor",
     "sdsnet.run.param_efficiency",
     "sdsnet.run.learn_compare",
+    "sdsnet.run.learn_arm",
 )
 
 _registered = False
