@@ -1,10 +1,11 @@
 """``experiment=uub``: Theorem 3.1's ultimate bound (SPEC §0.3) against measurements.
 
 Each case is a plant, a model and a moving set-point ``q*(t) = c + a ⊙ (sin ωt, cos ωt)`` followed by
-SDS (the configured controller, ``velocity`` and box included) for 8 gains Λ log-spaced over a
-decade of ``Λ·Δt_c`` well below the discrete-time limit. From each recorded run (``sdsnet.analysis.uub``):
+SDS (the configured ``controller=sds``: its ``velocity``, ``clip``, ``anti_windup``) for ``points``
+gains Λ log-spaced over ``lambda_dt`` (a decade of ``Λ·Δt_c`` far below the discrete-time limit).
+From each recorded run (``sdsnet.analysis.uub``):
 
-- ``delta``: Δ = min λ_min(D + Dᵀ), ``D = A_true ∂p/∂q̇`` at ``(q, v)``, over every state the run visits;
+- ``delta``: Δ = min λ_min(D + Dᵀ), ``D = A_true ∂p/∂q̇`` at ``(q, v)``, over the states the run visits;
 - ``sup_r``: sup ‖r‖ over the run, ``r`` the perturbation term of SPEC §0.3's error equation
   ``ż = −Λ D z + r`` (``r = ∂z/∂t`` with ``w`` held), from the recorded state, set-point and ``w``;
 - ``bound = 2 sup_r / (Λ Δ)`` (``None`` unless Δ > 0: then the theorem says nothing);
@@ -13,14 +14,17 @@ decade of ``Λ·Δt_c`` well below the discrete-time limit. From each recorded r
 - ``holds``: ``measured <= bound`` (``None`` where the bound does not apply); ``stable``: the run
   stayed in the plant's domain (a diverged run has ``None`` numbers, never NaN).
 
-Every run starts on the set-point with ``w(0) = p_true − p`` there (``warm_start``: ``z(0) = 0``),
-so no start transient dominates sup ‖r‖ or leaves the region where D is analysed. A case with a
-learnt model (``model: rbf`` / ``pda``, a ``conf/network`` option) uses ``experiment.checkpoints.<name>``
-(a ``scripts/train.py network=<name>`` checkpoint of this plant) or, without one, learns the network
-here with the main job's protocol and budget (``experiment.learn.train``: the same map as
-``python scripts/train.py network=<name>`` for the same seed; ``experiment.learn.enabled=false``
-skips those cases, the reason in ``metrics["skipped"]``); ``center: null`` puts the ellipse where the
-model is most sign-proper on the learning probe box. ``python scripts/analyze.py experiment=uub``.
+The theorem is continuous-time: where the bound is sharp (D = I, the bioreactor's γ mismatch) the
+sampled loop's own ripple shows above it unless ``Λ·Δt_c`` is small, so that case controls every
+integration step. Every run starts on the set-point with ``w(0) = p_true − p`` there (``warm_start``:
+``z(0) = 0``), so no start transient dominates sup ‖r‖ or leaves the region where D is analysed. A
+case with a learnt model (``model: rbf`` / ``pda``, a ``conf/network`` option) uses
+``experiment.checkpoints.<name>`` (a ``scripts/train.py network=<name>`` checkpoint of this plant) or,
+without one, learns the network here with the main job's protocol and budget
+(``experiment.learn.train``: the same network as ``python scripts/train.py network=<name>`` for the
+same seed; ``experiment.learn.enabled=false`` skips those cases, the reason in
+``metrics["skipped"]``); ``center: null`` puts the ellipse where the model is most sign-proper on
+the learning probe box. ``python scripts/analyze.py experiment=uub``.
 """
 
 from __future__ import annotations

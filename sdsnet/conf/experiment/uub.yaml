@@ -1,7 +1,7 @@
 # @package _global_
 # Theorem 3.1's ultimate bound against measurements (SPEC §0.3): for each case SDS follows a moving
 # set-point q*(t) = c + a ⊙ (sin ωt, cos ωt) for 8 gains Λ log-spaced over a decade of Λ·Δt_c far
-# below the discrete-time limit (the theorem is continuous-time: control every integration step);
+# below the discrete-time limit (the theorem is continuous-time: Δt_c ≤ 0.05 s, every step where D = I);
 # from the recorded run Δ = min λ_min(D + Dᵀ) over the visited states, sup ‖r‖ of the error
 # equation's perturbation term, the bound 2 sup ‖r‖/(ΛΔ), and the measured sup ‖q̇ − v(q, t)‖ over
 # the last period. Learnt models: experiment.checkpoints.<network>=PATH, else learnt here with the
@@ -50,7 +50,8 @@ experiment:
       omega: 0.05                    # rad/s (period 126 s)
       settle_s: 30.0
       field_gain: 0.3                # λ (the paper's)
-      control_dt: 0.01               # the paper controls every 0.5 s; 0.01 approximates the continuous law
+      control_dt: 0.01               # D = I makes the bound sharp: the sampled loop must be near-continuous (at the
+                                     # paper's 0.5 s it exceeds the bound from Λ·Δt_c ≈ 0.19 on, by 59 % at 0.5)
       dt: 0.01
       lambda_dt: [0.002, 0.02]       # Λ = 0.2 … 2
     rbf:                             # the main job's RBF network on a plant whose γ is 13 % above the one it learnt
