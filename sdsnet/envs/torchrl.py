@@ -48,7 +48,7 @@ from torch import Tensor
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, Transform
 
-from sdsnet.envs.gym import as_space_dtype, make_batch
+from sdsnet.envs.gym import _Facts, as_space_dtype, make_batch
 from sdsnet.envs.speed_field import SpeedFieldLayer, _float_vector
 from sdsnet.models.base import InverseModel
 from sdsnet.plants.base import ControlAffinePlant
@@ -63,7 +63,7 @@ def _batch_size(batch_size: Sequence[int] | int | None) -> torch.Size:
     return torch.Size(dims)
 
 
-class PlantEnv(EnvBase):
+class PlantEnv(_Facts, EnvBase):
     """``B`` plants tracking set-points as a TorchRL env (module docstring)."""
 
     def __init__(
@@ -98,21 +98,7 @@ class PlantEnv(EnvBase):
         flag = Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=dev)
         self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=shape, device=dev)
 
-    # ------------------------------------------------------------------ what a transform reads
-    @property
-    def nominal_plant(self) -> ControlAffinePlant:
-        """The plant before ``plant_params`` / ``plant_scale``: what a model of it knows."""
-        return self._sim.nominal
-
-    @property
-    def plant_name(self) -> str | None:
-        """``"bioreactor"``, ``"arm"`` or ``"linear"``; ``None`` for a plant object."""
-        return self._sim.plant_name
-
-    @property
-    def control_dt(self) -> float:
-        """The control interval Δt_c (s): one step."""
-        return self._sim.control_dt
+    # what a transform reads (nominal_plant, plant_name, control_dt): from _Facts, as the gymnasium envs
 
     @property
     def state(self) -> Tensor:
