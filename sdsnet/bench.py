@@ -17,8 +17,9 @@ job (SDS-controlled, simulation included; ``sdsnet.learnbench``). Vector env (ex
 of ``gymnasium.make_vec("sdsnet/Bioreactor-v0", num_envs=N, vectorization_mode="vector_entry_point")``
 (one batched plant) against ``gymnasium.vector.SyncVectorEnv`` of N single ``PlantEnv`` s, one step =
 one control interval of one environment, a constant action; each timed over at least
-``VECTOR_MIN_S`` seconds. Medians of ``--repeats`` runs; every rollout ratio is against the numpy
-loop measured in this same run, every vector-env ratio against ``SyncVectorEnv`` at the same N.
+``VECTOR_MIN_S`` seconds (``SyncVectorEnv`` above N = 1024: one repeat). Medians of ``--repeats``
+runs; every rollout ratio is against the numpy loop measured in this same run, every vector-env ratio
+against ``SyncVectorEnv`` at the same N.
 """
 
 from __future__ import annotations
@@ -154,7 +155,8 @@ def measure_vector_env(sizes: list[int], repeats: int, device: str) -> list[dict
         start = time.perf_counter()
         sync = gym.vector.SyncVectorEnv([lambda: gym.make("sdsnet/Bioreactor-v0", **kwargs)] * n)
         sync_build = time.perf_counter() - start
-        fast, slow = _steps_per_s(native, n, repeats), _steps_per_s(sync, n, repeats)
+        # SyncVectorEnv steps its N envs one by one (~ms each): above 1024 envs one timed step is minutes' worth
+        fast, slow = _steps_per_s(native, n, repeats), _steps_per_s(sync, n, repeats if n <= 1024 else 1)
         rows.append({"n": n, "native_steps_per_s": fast, "sync_steps_per_s": slow, "ratio": fast / slow,
                      "native_build_s": native_build, "sync_build_s": sync_build})  # fmt: skip
         native.close()
