@@ -58,6 +58,10 @@ def test_smoke_writes_every_key(tmp_path):
         sds, static = (metrics["curves"][arm][name] for arm in ARMS)
         for key in CURVES:
             assert sds[key]["values"][0] == static[key]["values"][0], (name, key)
+    assert set(metrics["paired_difference"]) == {"pda", "rbf"}
+    diff, final = metrics["paired_difference"]["rbf"]["network_error_rel"], metrics["final"]
+    sds, static = (final[arm]["rbf"]["network_error_rel"]["values"] for arm in ARMS)
+    assert diff["values"] == [a - b for a, b in zip(sds, static)] and diff["n"] == 2
     rbf_sds, rbf_static = (metrics["curves"][arm]["rbf"]["network_error_rel"]["values"][1] for arm in ARMS)
     assert rbf_sds != rbf_static  # then the controllers differ, and so do the pairs
     assert (tmp_path / "learn_compare.md").read_text().count("| `rbf` |") == 2

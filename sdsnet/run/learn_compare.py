@@ -14,7 +14,8 @@ A cell ``(network, seed, arm)`` learns what ``python scripts/train.py network=<n
 ``conf/network/<network>.yaml`` and ``conf/controller/static.yaml`` merged as Hydra composes them.
 Curves are per episode against the budget's control steps (episodes so far × batch × steps);
 ``tracking_rms_pct`` is the RMS over the states of each state's RMS tracking error in % during the
-episode (the plants that did not diverge). Mean ± 95 % CI (Student t) over the seeds.
+episode (the plants that did not diverge). Mean ± 95 % CI (Student t) over the seeds; the per-seed
+differences SDS − static (``paired_difference``) of the tracking, the probe and the final error.
 """
 
 from __future__ import annotations
@@ -219,6 +220,19 @@ def curve_figure(network: str, curves: dict[str, dict], n_seeds: int, babble_ste
     return fig
 
 
+PAIRED = ("tracking_rms_pct", "network_error_rel", "sp_lambda_min", "worst_abs_e1_pct", "learning_diverged")
+
+
+def paired(final: dict, network: str) -> dict[str, dict]:
+    """Per seed, SDS minus static (the arms share the seed's streams): mean ± ci95 of the differences
+    of the ``PAIRED`` finals over the seeds where both arms have a number."""
+    out = {}
+    for key in PAIRED:
+        sds, static = (final[arm][network][key]["values"] for arm in ARMS)
+        out[key] = summary([a - b if a is not None and b is not None else None for a, b in zip(sds, static)])
+    return out
+
+
 TABLE = (  # (final key, column title, digits)
     ("tracking_rms_pct", "tracking RMS during learning (%)", 3),
     ("worst_abs_e1_pct", "SDS worst \\|e_1\\| (%)", 2),
@@ -350,6 +364,7 @@ class LearnCompare(Experiment):
             "experiment": str(ctx.cfg.experiment.name),
             "curves": curves,
             "final": final,
+            "paired_difference": {name: paired(final, name) for name in self.networks},  # SDS − static per seed
             "seeds": list(self.seeds),
             "networks": list(self.networks),
             "arms": {"sds": "controller (the run's SDS)", "static": "conf/controller/static.yaml"},
