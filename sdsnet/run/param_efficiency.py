@@ -1,37 +1,75 @@
-"""Parameter efficiency: tracking error vs the number of units, with SDS and with the static controller.
+"""``experiment=param_efficiency`` (issue 10, claim 2): tracking error vs the number of units, with SDS and
+with the static controller.
 
-The seed paper's claim: SDS "relaxes the number of parameters required to achieve a given
-precision". Every network of the sweep learns online (the same budget for every size, the main
-job's ``Learn`` setup and ``OnlineLearner`` loop), then runs the evaluation protocol with and
-without the dynamic feedback; the table holds the phase-end errors per size and the ratio of
-units the static controller needs for the precision SDS reaches.
+The seed paper: SDS "relaxes the number of parameters required to achieve a given precision". For
+every network of ``experiment.sweep``, every size and every seed of ``experiment.seeds``, the main job's
+online learning (a ``Learn`` setup, its ``OnlineLearner`` loop; the learner seeded as ``python
+scripts/train.py network=<network> seed=<seed>`` would be) runs with a data budget that scales with
+the units: ``max(train.episodes, ⌈pairs_per_unit · units / (batch · episode_s/Δt_c)⌉)`` episodes (a
+network whose ``anneal_steps`` is null anneals over that budget, ``anneal_key`` sets another key — the
+LLM's ``t_max`` — to the budget's learn calls). A network that adds units on demand (LWPR: its
+receptive fields, sized by ``init_D``) gets the budget of the fields it holds after the babbling
+episodes; its units on the x axis are the fields it holds at the end.
+
+Each learnt network then follows a moving reference ``r(t) = centre + amplitude ⊙ sin(2πt/period + φ)``
+through the set-point box, one set-point per control instant (``phase_s = Δt_c``), with SDS and with
+the static controller, on the plant of ``perturbation=task`` (γ × 1.13) and on the nominal one. With
+``reference.feedforward`` the controller's set-point is ``r + ṙ/λ``, so the proportional field is
+``v(q) = ṙ + λ (r − q)``: the exact model follows r up to the sampling, and what is left is the
+model's error, which integral action cannot zero on a moving reference. Scores over the instants
+after ``settle_s``: the RMS of ``100 (q − r)/r`` over c1 and c2 (``rms_pct``, and per state) and the RMS
+of ``‖q̇ − v(q)‖`` with the backward-difference q̇ (``rms_speed_error``); λ_min(D + Dᵀ) and the network
+error from the learner's probe (nominal plant, set-point box). Mean ± 95 % CI (Student t) over the
+seeds; the units ratio per precision as in ``sdsnet.run.param_efficiency_report``.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Optional
 
-import matplotlib
+import torch
+from omegaconf import MISSING, DictConfig, OmegaConf, open_dict
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from omegaconf import MISSING, DictConfig, OmegaConf, open_dict  # noqa: E402
-
-from sdsnet.models.base import InverseModel  # noqa: E402
-from sdsnet.run.builders import Setup, build, simulate  # noqa: E402
-from sdsnet.run.config import group_config  # noqa: E402
-from sdsnet.run.context import RunContext  # noqa: E402
-from sdsnet.run.experiment import Experiment  # noqa: E402
-from sdsnet.run.learning import OnlineLearner  # noqa: E402
-from sdsnet.run.metrics import case_metrics  # noqa: E402
-from sdsnet.run.online import Learn, LearnConfig  # noqa: E402
+from sdsnet.control.controllers import SDSController, StaticController
+from sdsnet.control.speed_field import ProportionalField
+from sdsnet.models.base import InverseModel
+from sdsnet.run import param_efficiency_report as report
+from sdsnet.run.builders import (
+    Setup,
+    build,
+    build_plant,
+    is_learned,
+    make_protocol,
+    parse_cases,
+    runtime,
+    simulate,
+)
+from sdsnet.run.checks import is_subclass_path
+from sdsnet.run.config import group_config
+from sdsnet.run.context import RunContext
+from sdsnet.run.experiment import Experiment, explicit_overrides
+from sdsnet.run.learn_compare import check_seeds
+from sdsnet.run.learning import TrainSettings
+from sdsnet.run.metrics import clean_float
+from sdsnet.run.online import Learn, LearnConfig
 
 log = logging.getLogger("sdsnet")
 
-COMPARED = ("learned_feedback", "learned_no_feedback")
+# case -> (model, feedback, perturbed) it must have, and what it scores: (plant, side) of the learnt
+# network, or the exact model's floor on the γ × 1.13 plant
+ROLES = {
+    "learned_feedback": ("network", True, True, "task", "sds"),
+    "learned_no_feedback": ("network", False, True, "task", "static"),
+    "nominal_feedback": ("network", True, False, "nominal", "sds"),
+    "nominal_no_feedback": ("network", False, False, "nominal", "static"),
+    "exact_feedback": ("exact", True, True, "floor", "sds"),
+    "exact_no_feedback": ("exact", False, True, "floor", "static"),
+}
+OWN_KEYS = ("seeds", "networks", "pairs_per_unit", "precision_pct", "reference", "sweep", "smoke")
 
 
 @dataclass
@@ -41,213 +79,351 @@ class SweepSpec:
     key: str = "units"
     values: list[Any] = MISSING
     overrides: dict[str, Any] = field(default_factory=dict)  # other keys of the network config
+    pairs_per_unit: Optional[float] = None  # noqa: UP007, UP045 - null: experiment.pairs_per_unit
+    anneal_key: Optional[str] = None  # noqa: UP007, UP045 - a key set to the budget's learn calls
+    precision_pct: Optional[list[float]] = None  # noqa: UP007, UP045 - null: experiment.precision_pct
+
+
+@dataclass
+class ReferenceSpec:
+    """``experiment.reference``: the moving reference through the set-point box and its scoring window."""
+
+    centre: Optional[list[float]] = None  # noqa: UP007, UP045 - null: the middle of the set-point box
+    amplitude: list[float] = MISSING
+    phase_deg: list[float] = MISSING
+    period_s: float = MISSING
+    periods: float = 1.0  # scored periods after settle_s
+    settle_s: float = MISSING  # not scored (the start transient: w starts at 0)
+    feedforward: bool = True  # the controller's set-point r + ṙ/λ: v(q) = ṙ + λ (r − q)
 
 
 @dataclass
 class ParamEfficiencyConfig(LearnConfig):
-    """``experiment:`` of ``param_efficiency``: the main job's (``train`` budget, protocol, cases), the
-    sweep ``{network: {key, values, overrides}}`` and the precisions whose unit counts are compared."""
+    """``experiment:`` of ``param_efficiency``: the main job's learning (``train``: ``episodes`` is the
+    budget's floor), the seeds, the per-unit budget, the reference, the precisions and the sweep."""
 
     _target_: str = "sdsnet.run.param_efficiency.ParamEfficiency"
-    precision_pct: Any = MISSING  # one number > 0 or a list of them (max phase-end |e_c1|, %)
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4])
+    networks: Optional[list[str]] = None  # noqa: UP007, UP045 - the entries of sweep to run (null: all)
+    pairs_per_unit: float = MISSING
+    precision_pct: list[float] = MISSING  # RMS tracking error (c1, c2) in % whose unit counts are compared
+    reference: ReferenceSpec = field(default_factory=ReferenceSpec)
     sweep: dict[str, SweepSpec] = field(default_factory=dict)
-    smoke: dict[str, Any] = field(
-        default_factory=lambda: {
-            "train.episodes": 1,
-            "train.batch": 4,
-            "train.episode_s": 10.0,
-            "train.grid_points": 3,
-            "phase_s": 2.5,
-            "sweep.rbf.values": [4, 9],
-            "sweep.cmac.values": [2, 3],
-            "sweep.llm.values": [4, 16],
-            "sweep.pda.values": [9, 16],
-        }
-    )
+    smoke: dict[str, Any] = field(default_factory=dict)  # the tiny budget is in conf/experiment/param_efficiency.yaml
 
 
-def network_config(name: str, key: str, value: object, overrides: dict | None = None) -> DictConfig:
-    """``conf/network/<name>.yaml`` with ``key=value`` and ``overrides`` applied."""
+def _number(key: str, value: object, low: float = 0.0, strict: bool = True) -> float:
+    return report.check_number(f"experiment.{key}", value, low, strict)
+
+
+def _precisions(key: str, raw: object) -> list[float]:
+    values = list(raw) if isinstance(raw, (list, tuple)) else None
+    if not values:
+        raise ValueError(f"experiment.{key}={raw!r} must be a non-empty list of numbers > 0 (RMS error, %)")
+    return [_number(key, v) for v in values]
+
+
+def network_config(name: str, spec: dict, value: object) -> DictConfig:
+    """``conf/network/<name>.yaml`` with ``spec["key"]=value`` and ``spec["overrides"]`` applied."""
     try:
         cfg = group_config("network", name)
     except ValueError as exc:
         raise ValueError(f"experiment.sweep.{name}: {exc}") from exc
-    if key not in cfg:
-        raise ValueError(f"experiment.sweep.{name}.key={key!r} is not a key of network={name}; keys: {sorted(cfg)}")
-    cfg[key] = value
-    for k, v in (overrides or {}).items():
+    if not is_learned(cfg):
+        raise ValueError(f"experiment.sweep.{name}: network={name} has nothing to learn; use a learnt network")
+    for k in [spec["key"], *(spec.get("overrides") or {}), *([spec["anneal_key"]] if spec.get("anneal_key") else [])]:
+        if k not in cfg:
+            raise ValueError(f"experiment.sweep.{name}: {k!r} is not a key of network={name}; keys: {sorted(cfg)}")
+    cfg[spec["key"]] = value
+    for k, v in (spec.get("overrides") or {}).items():
         cfg[k] = v
     return cfg
 
 
-def _max_abs(errors: list[list[float | None]]) -> float | None:
-    values = [abs(x) for phase in errors for x in phase[:1] if x is not None]
-    return max(values) if values and len(values) == len(errors) else None
-
-
-def units_for(rows: list[dict], column: str, precision: float) -> int | None:
-    """Smallest number of units whose ``column`` (max phase-end |e_c1| in %) is within ``precision``."""
-    ok = [r["units"] for r in rows if r[column] is not None and r[column] <= precision]
-    return min(ok) if ok else None
-
-
-def precisions(cfg: DictConfig) -> list[float]:
-    """``experiment.precision_pct``: one value or a list, each > 0."""
-    raw = cfg.experiment.precision_pct
-    values = list(raw) if OmegaConf.is_list(raw) else [raw]
-    if not values or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in values):
-        raise ValueError(f"experiment.precision_pct={raw} must be a number > 0 or a list of them")
-    return [float(v) for v in values]
-
-
-def unit_ratios(rows: list[dict], networks: list[str], levels: list[float]) -> dict[str, list[dict]]:
-    """Per network and precision: the fewest units reaching it with SDS and static, and their ratio
-    (a lower bound ``largest / units_sds`` when the static controller never gets there)."""
-    ratios: dict[str, list[dict]] = {}
-    for name in networks:
-        net_rows = [r for r in rows if r["network"] == name]
-        largest = max(r["units"] for r in net_rows)
-        ratios[name] = []
-        for precision in levels:
-            n_sds = units_for(net_rows, "sds_max_abs_error_pct", precision)
-            n_static = units_for(net_rows, "static_max_abs_error_pct", precision)
-            entry = {"precision_pct": precision, "units_sds": n_sds, "units_static": n_static, "ratio": None}
-            if n_sds is not None and n_static is not None:
-                entry["ratio"] = n_static / n_sds
-            elif n_sds is not None:
-                entry["ratio_lower_bound"] = largest / n_sds
-            ratios[name].append(entry)
-    return ratios
-
-
-def sweep_figure(rows: list[dict], networks: list[str], levels: list[float]):  # noqa: ANN201 - Figure
-    """Max phase-end |e_c1| vs units (log-log): SDS solid, static dashed, the precisions dotted."""
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for i, name in enumerate(networks):
-        net_rows = sorted((r for r in rows if r["network"] == name), key=lambda r: r["units"])
-        for col, style, label in (
-            ("sds_max_abs_error_pct", "-o", "SDS"),
-            ("static_max_abs_error_pct", "--s", "static"),
-        ):
-            pts = [(r["units"], max(r[col], 1e-6)) for r in net_rows if r[col] is not None]
-            if pts:
-                ax.loglog(*zip(*pts), style, color=colors[i % len(colors)], label=f"{name} {label}")
-    for precision in levels:
-        ax.axhline(precision, color="0.5", lw=0.8, ls=":")
-    ax.set_xlabel("units")
-    ax.set_ylabel("max phase-end |error c1| (%)")
-    ax.set_title("tracking error vs units: SDS (solid) and static (dashed)")
-    ax.legend(fontsize=8, ncol=2)
-    fig.tight_layout()
-    return fig
-
-
 @dataclass
-class SweepJob:
-    """One size of the sweep: its network option and size value, its config, learner and evaluation setup."""
+class Size:
+    """One size of the sweep: its network and value, its units and budget (from the first seed's build)."""
 
     network: str
     value: object
-    cfg: DictConfig
-    learner: OnlineLearner
-    setup: Setup
+    spec: dict
+    grows: bool  # units added on demand (the budget is set after babbling)
+    units: int  # at construction (0 for a network that grows)
+    episodes: int  # the budget (the floor for a network that grows)
 
 
 class ParamEfficiency(Experiment):
-    """For each (network, size) of ``experiment.sweep``: learn online with the main job's budget
-    (a ``Learn`` setup per size, its ``OnlineLearner`` loop), then the protocol with and without SDS."""
+    """For each (network, size, seed): learn online with the per-unit budget (``Learn``), then follow
+    the moving reference with SDS and with the static controller; rows, units ratios, figure."""
 
     schema: ClassVar[type] = ParamEfficiencyConfig
     schema_name: ClassVar[str] = "param_efficiency"
-    evaluates_network: ClassVar[bool] = False  # it builds its own models
+    evaluates_network: ClassVar[bool] = False  # it learns its own networks
 
     def __init__(self, cfg: DictConfig, network: InverseModel | None = None) -> None:
         super().__init__(cfg, network)
         if network is not None:
             raise ValueError("experiment param_efficiency learns its own networks; it does not evaluate a checkpoint")
-        self.levels = precisions(cfg)
-        missing = sorted(set(COMPARED) - set(cfg.experiment.cases))
-        if missing:
-            raise ValueError(f"experiment.cases: the sweep compares cases {missing}; they are missing")
-        sweep = OmegaConf.to_container(cfg.experiment.sweep, resolve=True)
+        exp = cfg.experiment
+        given = sorted(k for k in (explicit_overrides() or ()) if k in ("network", "seed") or k.startswith("network."))
+        if given:
+            raise ValueError(f"{given[0]}=...: experiment=param_efficiency learns the networks of experiment.sweep "
+                             "over experiment.seeds (e.g. experiment.seeds=[3]); network=, network.* and seed= are "
+                             "not used")  # fmt: skip
+        ctl = cfg.controller.get("_target_")
+        if not is_subclass_path(ctl, SDSController) or is_subclass_path(ctl, StaticController):
+            raise ValueError(f"controller._target_={ctl}: param_efficiency compares SDS with static control and "
+                             "needs an SDS controller (controller=sds)")  # fmt: skip
+        self.seeds = check_seeds(exp)
+        self.pairs_per_unit = _number("pairs_per_unit", exp.pairs_per_unit)
+        self.precision = _precisions("precision_pct", OmegaConf.to_container(exp.precision_pct))
+        self.cases = self._check_cases(exp)
+        sweep = OmegaConf.to_container(exp.sweep, resolve=True)
         if not isinstance(sweep, dict) or not sweep:
             raise ValueError("experiment.sweep: needs {network: {key: ..., values: [...]}} entries")
-        self.networks = list(sweep)
-        self.jobs: list[SweepJob] = []
-        for name, spec in sweep.items():
-            if not spec.get("values"):
-                raise ValueError(f"experiment.sweep.{name}.values: needs at least one value")
-            for value in spec["values"]:  # every size built (and so validated) before any learning
-                job_cfg = cfg.copy()
-                with open_dict(job_cfg):
-                    job_cfg.network = network_config(name, spec.get("key", "units"), value, spec.get("overrides"))
-                    job_cfg.experiment.train.progress = False
-                learner = Learn(job_cfg).learner  # the main job's setup: plant, network, controller, budget
-                self.jobs.append(SweepJob(name, value, job_cfg, learner, build(job_cfg, network=learner.network)))
-        self.setup = self.jobs[0].setup  # the evaluation protocol (each size has its own, with its network)
+        chosen = exp.networks
+        self.networks = list(sweep) if chosen is None else list(chosen)
+        unknown = [n for n in self.networks if n not in sweep]
+        if not self.networks or unknown or len(set(self.networks)) != len(self.networks):
+            raise ValueError(f"experiment.networks={chosen}: needs entries of experiment.sweep {list(sweep)}, each "
+                             f"once{f' (unknown {unknown})' if unknown else ''}")  # fmt: skip
+        self.sizes: list[Size] = []
+        self.built: dict[tuple[str, object, int], Learn] = {}  # the first seed's, run first
+        self.reference: dict | None = None
+        self.settings: TrainSettings | None = None  # the floor's (batch, episode length): every size's
+        self.pairs_per_episode = 0
+        self.first: Learn | None = None  # the first size's first seed (its config builds the floors)
+        self.learnt: dict[tuple[str, object, int], InverseModel] = {}  # every job's learnt network
+        for name in self.networks:
+            self._add_network(name, sweep[name])
+        self.setup = build(self.first.cfg, network=self.first.network)  # the evaluation (each size builds its own)
+
+    # ------------------------------------------------------------------------------ validation
+    def _check_cases(self, exp: DictConfig) -> dict[str, tuple]:
+        cases = {c.name: c for c in parse_cases(exp.cases)}
+        unknown = sorted(set(cases) - set(ROLES))
+        missing = sorted(set(ROLES) - set(cases))
+        if unknown or missing:
+            raise ValueError(f"experiment.cases: {'unknown ' + str(unknown) if unknown else 'missing ' + str(missing)}"
+                             f"; param_efficiency needs exactly {list(ROLES)}")  # fmt: skip
+        for name, (model, feedback, perturbed, _, _) in ROLES.items():
+            c = cases[name]
+            if (c.model, c.feedback, c.perturbed) != (model, feedback, perturbed):
+                raise ValueError(
+                    f"experiment.cases.{name}: model={c.model}, feedback={c.feedback}, perturbed="
+                    f"{c.perturbed}; it must be model={model}, feedback={feedback}, perturbed={perturbed}"
+                )
+        return {name: ROLES[name][3:] for name in ROLES}
+
+    def _add_network(self, name: str, spec: dict) -> None:
+        key = f"sweep.{name}"
+        values = spec.get("values") or []
+        if len(values) < 2 or len(set(map(str, values))) != len(values):
+            raise ValueError(f"experiment.{key}.values={values}: needs at least 2 distinct sizes (a crossing needs 2)")
+        ppu = spec.get("pairs_per_unit")
+        spec["pairs_per_unit"] = self.pairs_per_unit if ppu is None else _number(f"{key}.pairs_per_unit", ppu)
+        raw = spec.get("precision_pct")
+        spec["precision_pct"] = self.precision if raw is None else _precisions(f"{key}.precision_pct", raw)
+        previous = 0
+        for value in values:  # every size built (and so validated) before any learning
+            learn = Learn(self.job_config(name, spec, value, self.seeds[0], None))
+            if self.settings is None:
+                self.settings = learn.settings
+                self.pairs_per_episode = learn.learner.steps * learn.settings.batch
+                self.first = learn
+            units = int(learn.network.num_units())
+            grows = units == 0
+            if grows and spec.get("anneal_key"):
+                raise ValueError(
+                    f"experiment.{key}.anneal_key={spec['anneal_key']}: network={name} adds units on "
+                    "demand, so its budget is known only after babbling; it cannot set an annealing"
+                )
+            if not grows and units <= previous:
+                raise ValueError(f"experiment.{key}.values={values}: the sizes must give increasing units "
+                                 f"({spec['key']}={value} gives {units}, the size before {previous})")  # fmt: skip
+            previous = units
+            episodes = self.budget(units, spec) if not grows else learn.settings.episodes
+            if episodes != learn.settings.episodes or spec.get("anneal_key"):
+                learn = Learn(self.job_config(name, spec, value, self.seeds[0], episodes))
+            self.built[(name, value, self.seeds[0])] = learn
+            self.sizes.append(Size(name, value, spec, grows, units, episodes))
+
+    def budget(self, units: int, spec: dict) -> int:
+        """Episodes of a size with ``units`` units: ``report.budget_episodes`` with the floor ``train.episodes``."""
+        return report.budget_episodes(units, spec["pairs_per_unit"], self.settings.episodes, self.pairs_per_episode)
+
+    def _reference(self, job: DictConfig) -> dict:
+        """The moving reference (``report.make_reference``), checked and computed once."""
+        if self.reference is None:
+            plant = build_plant(job, *runtime(job))
+            s = TrainSettings.from_cfg(job.experiment.train, plant)
+            ref = OmegaConf.to_container(self.cfg.experiment.reference, resolve=True)
+            gain = self._field(job).field_gain if ref.get("feedforward") is True else None
+            box = (s.setpoint_low, s.setpoint_high)
+            self.reference = report.make_reference(ref, plant, box, float(self.cfg.sim.control_dt), gain)
+        return self.reference
+
+    def _field(self, job: DictConfig) -> ProportionalField:
+        node = job.controller.get("speed_field")
+        target = node.get("_target_") if node is not None else None
+        if not is_subclass_path(target, ProportionalField):
+            raise ValueError(f"controller.speed_field._target_={target}: experiment.reference.feedforward=true "
+                             "needs the proportional field v = λ (q* − q) (or set feedforward=false)")  # fmt: skip
+        return ProportionalField(OmegaConf.to_container(node, resolve=True).get("field_gain", 0.3))
+
+    def job_config(self, name: str, spec: dict, value: object, seed: int, episodes: int | None) -> DictConfig:
+        """The config of one (size, seed): the standalone main job's ``network=<name> seed=<seed>`` with the
+        size, the budget's ``episodes`` (``None``: the floor), the network's cases and the moving reference
+        as the protocol (one set-point per control instant), outputs off."""
+        job = self.cfg.copy()
+        with open_dict(job):
+            job.seed = int(seed)
+            job.smoke = False
+            job.network = network_config(name, spec, value)  # its ${seed} resolves to the job's seed
+            exp = OmegaConf.to_container(job.experiment, resolve=False)
+            for key in OWN_KEYS:
+                exp.pop(key, None)
+            exp["_target_"] = LearnConfig._target_
+            exp["cases"] = {k: v for k, v in exp["cases"].items() if ROLES.get(k, ("exact",))[0] == "network"}
+            exp["train"].update(progress=False, eval_every=0, checkpoint_every=0)
+            if episodes is not None:
+                exp["train"]["episodes"] = int(episodes)
+            job.experiment = exp
+            job.output = {"tensorboard": False, "figure": False, "checkpoint": False}
+            if spec.get("anneal_key") and episodes is not None:
+                steps = round(float(OmegaConf.select(job, "experiment.train.episode_s")) / float(job.sim.control_dt))
+                job.network[spec["anneal_key"]] = int(episodes) * steps
+            ref = self._reference(job)  # the protocol build() checks: its start and first set-point, one instant
+            job.experiment.q0 = ref["r"][0].tolist()
+            job.experiment.setpoints = [ref["setpoints"][0].tolist()]
+            job.experiment.phase_s = float(job.sim.control_dt)
+        return job
+
+    # ------------------------------------------------------------------------------ the run
+    def scores(self, setup: Setup, cfg: DictConfig, generator: torch.Generator) -> dict[str, dict]:
+        """One rollout of ``setup`` on the reference — the protocol of ``make_protocol`` with one set-point
+        per control instant (``phase_s = Δt_c``) — and per case its scores (``None`` where it diverged)."""
+        ref = self.reference
+        batch = len(setup.cases)
+        setup.protocol = make_protocol(cfg, ref["r"][0].to(setup.dtype), ref["setpoints"].to(setup.dtype), batch,
+                                       setup.device)  # fmt: skip
+        setup.protocol.validate(setup.plant)
+        setup.perturbation.check_episode(setup.plant, setup.protocol.phase_s * ref["control_instants"], batch)
+        result = simulate(cfg, setup, record=True, generator=generator)
+        r = ref["r"].to(result.q.dtype)
+        q_star = result.q_star[:-1]
+        v = setup.controller.speed_field(result.q[:-1], q_star)
+        s = report.tracking_scores(result.q, r, q_star, v, setup.plant.error_scale(r), float(cfg.sim.control_dt),
+                                   ref["scored_from_instant"])  # fmt: skip
+        out = {}
+        for i, c in enumerate(setup.cases):
+            dead = bool(result.diverged[i])
+            vals = {"rms_pct": float(s["rms_pct"][i]), "rms_speed_error": float(s["rms_speed_error"][i])}
+            for j, state in enumerate(setup.plant.state_names):
+                vals[f"rms_{state}_pct"] = float(s["rms_state_pct"][i, j])
+            out[c.name] = {k: None if dead or not math.isfinite(x) else float(f"{x:.6g}") for k, x in vals.items()}
+            out[c.name]["diverged"] = dead
+        return out
+
+    def run_job(self, ctx: RunContext, size: Size, seed: int) -> dict:
+        """Learn one (size, seed) with its budget, then score it on the reference."""
+        t0 = time.perf_counter()
+        learn = self.built.pop((size.network, size.value, seed), None)
+        if learn is None:
+            learn = Learn(self.job_config(size.network, size.spec, size.value, seed, size.episodes))
+        learner, episodes = learn.learner, size.episodes
+        if size.grows:  # its fields are placed while babbling covers the region: budget from their number
+            while learner.episode < max(1, learner.s.babble_episodes):
+                learner.run_episode()
+            episodes = self.budget(int(learn.network.num_units()), size.spec)
+        while learner.episode < episodes:
+            learner.run_episode()
+        self.learnt[(size.network, size.value, seed)] = learn.network
+        setup = build(learn.cfg, network=learn.network)
+        cases = self.scores(setup, learn.cfg, ctx.generator())
+        probe = learner.probe.measure(learn.network)
+        return {
+            "network": size.network, "value": size.value, "seed": seed, "units": int(learn.network.num_units()),
+            "episodes": learner.episode, "pairs": learner.control_steps,
+            "scores": {plant: {side: cases[name] for name, (p, side) in self.cases.items() if p == plant}
+                       for plant in report.PLANTS},
+            "sp_lambda_min": clean_float(probe["sp_lambda_min"]),
+            "network_error_rel": clean_float(probe["network_error_rel"]),
+            "wall_s": round(time.perf_counter() - t0, 3),
+        }  # fmt: skip
+
+    def floors(self, ctx: RunContext) -> dict:
+        """The exact model (the true plant's inverse) on the γ × 1.13 plant, with and without SDS."""
+        first = self.first  # its network is not used: every floor case has the exact model
+        cfg = first.cfg.copy()
+        with open_dict(cfg):
+            cfg.experiment.cases = {k: v for k, v in OmegaConf.to_container(self.cfg.experiment.cases).items()
+                                    if ROLES[k][3] == "floor"}  # fmt: skip
+        cases = self.scores(build(cfg, network=first.network), cfg, ctx.generator())
+        return {side: cases[name] for name, (plant, side) in self.cases.items() if plant == "floor"}
 
     def run(self, ctx: RunContext) -> dict:
-        rows, runs = [], {}
         start = time.perf_counter()
-        for job in self.jobs:
-            name, learner, setup = job.network, job.learner, job.setup
-            t0 = time.perf_counter()
-            while learner.episode < learner.s.episodes:
-                learner.run_episode()
-            result = simulate(job.cfg, setup, record=False, generator=ctx.generator())  # the learnt network
-            cases = case_metrics(result, [c.name for c in setup.cases])
-            units = int(learner.network.num_units())
-            probe = learner.probe.measure(learner.network)
-            sds, static = (cases[c]["phase_end_error_pct"] for c in COMPARED)
-            row = {
-                "network": name,
-                "value": job.value,
-                "units": units,
-                "sds_phase_end_error_pct": sds,
-                "static_phase_end_error_pct": static,
-                "sds_max_abs_error_pct": _max_abs(sds),
-                "static_max_abs_error_pct": _max_abs(static),
-                "diverged": {k: v["diverged"] for k, v in cases.items()},
-                "network_error_rel": round(probe["network_error_rel"], 6),
-                "control_steps": learner.control_steps,
-                "wall_s": round(time.perf_counter() - t0, 3),
-            }
-            rows.append(row)
-            for case, m in cases.items():
-                runs[f"{name}@{units}/{case}"] = m
-            for col in ("sds_max_abs_error_pct", "static_max_abs_error_pct"):
-                if row[col] is not None:
-                    ctx.logger.record(f"sweep/{name}/{col}", row[col])
-            ctx.logger.record(f"sweep/{name}/network_error_rel", row["network_error_rel"])
-            ctx.logger.dump(units)
-            log.info(
-                "%-5s units=%5d  SDS max|e_c1|=%s  static max|e_c1|=%s  network error %.3f  (%.1f s)",
-                name,
-                units,
-                row["sds_max_abs_error_pct"],
-                row["static_max_abs_error_pct"],
-                row["network_error_rel"],
-                row["wall_s"],
-            )
-        ratios = unit_ratios(rows, self.networks, self.levels)
+        floors = self.floors(ctx)
+        per_seed, rows = [], []
+        for size in self.sizes:
+            jobs = []
+            for seed in self.seeds:
+                job = self.run_job(ctx, size, seed)
+                jobs.append(job)
+                sc = job["scores"]["task"]
+                log.info(
+                    "%-5s %s=%s seed %d: %d units, %d episodes  RMS SDS %s %%  static %s %%  λ_min %s  (%.1f s)",
+                    size.network,
+                    size.spec["key"],
+                    size.value,
+                    seed,
+                    job["units"],
+                    job["episodes"],
+                    sc["sds"]["rms_pct"],
+                    sc["static"]["rms_pct"],
+                    job["sp_lambda_min"],
+                    job["wall_s"],
+                )
+            per_seed += jobs
+            rows.append(report.size_row(size.network, size.spec["key"], size.value, jobs))
+            for plant in report.PLANTS:
+                for side in report.SIDES:
+                    mean = rows[-1]["scores"][plant][side]["rms_pct"]["mean"]
+                    if mean is not None:
+                        ctx.logger.record(f"param_efficiency/{size.network}/{plant}/{side}_rms_pct", mean)
+            ctx.logger.dump(round(rows[-1]["units"]["mean"] or 0))
+        precisions = {name: next(s.spec["precision_pct"] for s in self.sizes if s.network == name)
+                      for name in self.networks}  # fmt: skip
+        ratios = {plant: report.ratios(per_seed, self.seeds, precisions, plant) for plant in report.PLANTS}
         if ctx.wants_figures:
-            fig = sweep_figure(rows, self.networks, self.levels)
+            fig = report.sweep_figure(rows, self.networks, precisions, floors, len(self.seeds))
             ctx.figure("param_efficiency", fig, tag="figures/param_efficiency")
-        metrics = {
+        tables = report.sweep_table(rows, len(self.seeds)) + "\n\n" + report.ratio_table(ratios)
+        ctx.text_file("param_efficiency.md", tables)
+        log.info("\n%s", tables)
+        ref = {k: v for k, v in self.reference.items() if k not in ("r", "setpoints")}
+        return {
             "experiment": str(ctx.cfg.experiment.name),
-            "runs": runs,
+            "seeds": list(self.seeds),
+            "networks": list(self.networks),
+            "score": "rms_pct: RMS of 100 (q − r)/r over c1 and c2 on the moving reference after settle_s; "
+            "units_ratio on the plant of perturbation=task, units_ratio_nominal on the nominal one",
+            "perturbation": self.setup.perturbation.describe(),
+            "reference": ref,
+            "budget": {
+                "pairs_per_unit": {s.network: s.spec["pairs_per_unit"] for s in self.sizes},
+                "min_episodes": self.settings.episodes,
+                "pairs_per_episode": self.pairs_per_episode,
+            },
+            "precision_pct": precisions,
+            "floors": floors,
             "sweep": rows,
-            "units_ratio": ratios,
+            "per_seed": per_seed,
+            "units_ratio": ratios["task"],
+            "units_ratio_nominal": ratios["nominal"],
             "wall_s": round(time.perf_counter() - start, 3),
         }
-        lines = [f"{'network':<8}{'units':>7}{'SDS max|e1| %':>16}{'static max|e1| %':>19}{'net err':>9}"]
-        for r in rows:
-            sds = "—" if r["sds_max_abs_error_pct"] is None else f"{r['sds_max_abs_error_pct']:.4f}"
-            sta = "—" if r["static_max_abs_error_pct"] is None else f"{r['static_max_abs_error_pct']:.3f}"
-            lines.append(f"{r['network']:<8}{r['units']:>7}{sds:>16}{sta:>19}{r['network_error_rel']:>9.3f}")
-        log.info("\n%s\nunits ratio (static/SDS): %s", "\n".join(lines), ratios)
-        return metrics
 
     def objects(self) -> dict[str, Any]:
-        return {"experiment": self, "jobs": self.jobs, "learners": [(j.network, j.value, j.learner) for j in self.jobs]}
+        return {"experiment": self, "sizes": self.sizes, "networks": self.learnt}
