@@ -190,3 +190,10 @@ def test_bad_keys_fail_at_compose_and_unused_groups_are_refused(monkeypatch):
     monkeypatch.setattr(lc, "explicit_overrides", lambda: None)
     with pytest.raises(ValueError, match="does not run a given network"):
         prepare(cfg, network=torch.nn.Linear(1, 1))
+
+
+def test_the_table_says_how_many_seeds_have_a_number():
+    from sdsnet.aggregate import summary
+
+    assert lc._cell(summary([1.0, None, 3.0]), 3, 3) == "2 ± 13 (n=2)"  # one seed diverged
+    assert lc._cell(summary([1.0, 2.0, 3.0]), 3, 3) == "2 ± 2.5" and lc._cell(summary([None]), 3, 1) == "—"

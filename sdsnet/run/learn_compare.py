@@ -246,10 +246,17 @@ TABLE = (  # (final key, column title, digits)
 )
 
 
+def _cell(s: dict, digits: int, n_seeds: int) -> str:
+    """``mean ± ci95``, with ``(n=k)`` where fewer seeds than all have a number (diverged, not settled)."""
+    text = mean_ci(s["values"], digits)
+    return text if s["n"] in (0, n_seeds) else f"{text} (n={s['n']})"
+
+
 def final_table(final: dict, networks: list[str], n_seeds: int) -> str:
     """Markdown: one row per network and arm, mean ± ci95 over the seeds."""
     lines = [
-        f"mean ± 95 % CI (Student t) over {n_seeds} seeds; the learnt network evaluated with SDS (`{SDS_CASE}`)",
+        f"mean ± 95 % CI (Student t) over {n_seeds} seeds (n=k: the seeds with a number); the learnt network "
+        f"evaluated with SDS (`{SDS_CASE}`)",
         "",
         "| network | pairs from | " + " | ".join(t for _, t, _ in TABLE) + " |",
         "|---|---|" + "---|" * len(TABLE),
@@ -257,7 +264,7 @@ def final_table(final: dict, networks: list[str], n_seeds: int) -> str:
     for name in networks:
         for arm in ARMS:
             f = final[arm][name]
-            cells = [mean_ci(f[k]["values"], d) if k in f else "—" for k, _, d in TABLE]
+            cells = [_cell(f[k], d, n_seeds) if k in f else "—" for k, _, d in TABLE]
             lines.append(f"| `{name}` | {arm} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
