@@ -17,8 +17,8 @@ from sdsnet.run.online import Learn
 from sdsnet.run.param_efficiency import ParamEfficiency, ParamEfficiencyConfig, SweepSpec
 from sdsnet.run.param_efficiency_report import budget_episodes, crossing, tracking_scores, units_ratio
 
-SMOKE = {"rbf": [1, 4], "llm": [1, 4], "lwpr": [4.0, 9.0]}  # experiment.smoke's networks and sizes
-PRECISIONS = {"rbf": [3.0, 1.0, 0.5], "llm": [1.5, 1.0, 0.7], "lwpr": [10.0, 3.0, 2.0]}  # the YAML's
+SMOKE = {"rbf": [1, 4], "lwpr": [4.0, 9.0]}  # experiment.smoke's networks and sizes
+PRECISIONS = {"rbf": [3.0, 1.0, 0.3], "lwpr": [5.0, 3.0, 2.5]}  # the YAML's
 KEYS = {
     "experiment", "seeds", "networks", "score", "perturbation", "reference", "budget", "precision_pct", "floors",
     "sweep", "per_seed", "units_ratio", "units_ratio_nominal", "wall_s",
@@ -84,14 +84,13 @@ def test_budget_scales_with_the_units(smoke):
     assert budget_episodes(4624, 25, 2, 6400) == 19  # CMAC's 16 tilings at 25 pairs per cell
     _, metrics, objects = smoke
     assert metrics["budget"] == {
-        "pairs_per_unit": {"rbf": 20.0, "llm": 20.0, "lwpr": 20.0}, "min_episodes": 1, "pairs_per_episode": 40,
+        "pairs_per_unit": {"rbf": 20.0, "lwpr": 20.0}, "min_episodes": 1, "pairs_per_episode": 40,
     }  # fmt: skip
     for job in metrics["per_seed"]:
         if job["network"] != "lwpr":  # fixed sizes: 20 pairs per unit, at least one episode of 4 plants × 10 steps
             assert job["episodes"] == max(1, math.ceil(20 * job["units"] / 40))
         assert 0 < job["pairs"] <= 40 * job["episodes"]
     assert [j["episodes"] for j in metrics["per_seed"] if j["network"] == "rbf"] == [1, 1, 2, 2]
-    assert objects["networks"][("llm", 4, 0)].t_max == 2 * 10  # the LLM anneals over the budget's learn calls
 
 
 def test_a_job_learns_what_the_standalone_main_job_learns(smoke):
@@ -173,7 +172,7 @@ def _refused(base, updates: dict, message: str) -> None:  # noqa: ANN001
         ParamEfficiency(cfg)  # the constructor's checks (prepare adds the schema's, tested below)
 
 
-def test_bad_values_and_keys_are_refused_before_any_learning(tmp_path):
+def test_bad_values_and_keys_are_refused_before_any_learning(tmp_path, smoke):
     ref, sw, base = "experiment.reference", "experiment.sweep", _compose([])
     for updates, message in [
         ({"experiment.seeds": []}, r"experiment\.seeds=\[\]"),
@@ -206,10 +205,22 @@ def test_bad_values_and_keys_are_refused_before_any_learning(tmp_path):
     with pytest.raises(ValueError, match=r"experiment\.cases: missing \['exact_no_feedback'\]"):
         train(_compose(["~experiment.cases.exact_no_feedback"]), tmp_path / "bad")
     assert not (tmp_path / "bad").exists()  # refused before the run directory is made
-    experiment = prepare(base)
+    experiment = smoke[2]["experiment"]
     assert isinstance(experiment.schema(), ParamEfficiencyConfig)
     with pytest.raises(ValueError, match="does not evaluate a checkpoint"):
         ParamEfficiency(experiment.cfg, network=experiment.first.network)
+
+
+def test_an_annealing_key_follows_the_budget():
+    """The LLM's t_max is the budget's learn calls: 64 units × 400 pairs = 4 episodes of 100 control steps."""
+    cfg = _compose([])
+    with open_dict(cfg):
+        cfg.smoke = False
+        cfg.experiment.networks = ["llm"]
+        cfg.experiment.sweep.llm.values = [4, 64]
+    experiment = ParamEfficiency(cfg)
+    assert [(s.units, s.episodes) for s in experiment.sizes] == [(4, 2), (64, 4)]
+    assert [experiment.built[("llm", v, 0)].network.t_max for v in (4, 64)] == [200, 400]
 
 
 @pytest.mark.slow

@@ -196,7 +196,9 @@ class ParamEfficiency(Experiment):
         self.learnt: dict[tuple[str, object, int], InverseModel] = {}  # every job's learnt network
         for name in self.networks:
             self._add_network(name, sweep[name])
-        self.setup = build(self.first.cfg, network=self.first.network)  # the evaluation (each size builds its own)
+        # every case of experiment.cases validated on the run's plant, perturbation and controller (with the
+        # config's q0 / setpoints: each job replaces them by the moving reference, make_protocol in ``scores``)
+        self.setup = build(cfg, network=self.first.network)
 
     # ------------------------------------------------------------------------------ validation
     def _check_cases(self, exp: DictConfig) -> dict[str, tuple]:

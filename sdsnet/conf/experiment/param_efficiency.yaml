@@ -30,22 +30,25 @@ experiment:
     periods: 1.0                   # scored periods
     settle_s: 50.0                 # not scored: the start transient (w starts at 0)
     feedforward: true              # the controller's set-point r + ṙ/λ: v(q) = ṙ + λ (r − q)
-  # network -> the config key that sets its size and its values (units: what num_units() counts),
-  # the precisions chosen inside the measured range of SDS on the γ × 1.13 plant (a seed-0 pilot)
+  # network -> the config key that sets its size and its values (units: what num_units() counts), and
+  # the precisions: where SDS's error on the γ × 1.13 plant crosses inside the sweep in all 5 seeds
+  # (read from a first 5-seed run of this sweep)
   sweep:
-    rbf: {key: units, values: [1, 4, 16, 64, 144], precision_pct: [3.0, 1.0, 0.5]}
+    rbf: {key: units, values: [1, 4, 16, 64, 144], precision_pct: [3.0, 1.0, 0.3]}
     cmac:                          # units: cells of the 16 tilings, (resolution + 1)² each; a pair updates 16 cells,
       key: resolution              # so 25 pairs per cell give each cell 400 updates, as 400 pairs per unit elsewhere
       values: [1, 2, 4, 8, 16]
       pairs_per_unit: 25
-      precision_pct: [2.0, 1.0, 0.6]
-    llm: {key: units, values: [1, 4, 16, 64, 256], anneal_key: t_max, precision_pct: [1.5, 1.0, 0.7]}
-    pda: {key: units, values: [2, 6, 16, 50, 200], precision_pct: [0.6, 0.45, 0.3]}
+      precision_pct: [2.0, 1.5, 1.0]
+    llm: {key: units, values: [1, 4, 16, 64, 256], anneal_key: t_max, precision_pct: [1.5, 1.2, 1.0]}
+    pda: {key: units, values: [2, 6, 16, 50, 200], precision_pct: [0.45, 0.35, 0.3]}
     lwpr:                          # receptive fields made on demand: their number set by the initial metric init_D
-      key: init_D                  # (width 1/√init_D; 4 → 1 field, 25 → ~5, 100 → ~17, 400 → ~57); the cap
+      key: init_D                  # (width 1/√init_D; 4 → 1-2 fields, 25 → ~7, 100 → ~17, 400 → ~57); the cap
       values: [4.0, 25.0, 100.0, 400.0]   # max_units is never reached
       overrides: {max_units: 1000}
-      precision_pct: [10.0, 3.0, 2.0]
+      precision_pct: [5.0, 3.0, 2.5]      # none is crossed in every seed: the error is not a function of the fields
+  # q0, setpoints, phase_s (learn_bioreactor's: Fig. 3) are not what is scored: each job follows the reference,
+  # one set-point per control instant
   cases:                           # the learnt network on the γ × 1.13 plant and on the nominal one; the exact floors
     learned_feedback: {model: network, feedback: true, perturbed: true}
     learned_no_feedback: {model: network, feedback: false, perturbed: true}
@@ -64,7 +67,6 @@ experiment:
     reference.amplitude: [0.02, 0.03]
     reference.period_s: 12.0
     reference.settle_s: 1.0
-    networks: [rbf, llm, lwpr]     # a fixed size, an annealing matched to the budget, fields made on demand
+    networks: [rbf, lwpr]          # a fixed size and fields made on demand
     sweep.rbf.values: [1, 4]
-    sweep.llm.values: [1, 4]
     sweep.lwpr.values: [4.0, 9.0]
