@@ -76,6 +76,7 @@ def test_summary_of_nothing_and_markdown(tmp_path):
     assert "settle_time_s" not in text
 
 
+@pytest.mark.slow  # default-suite budget (5 min on 2 cores); runs with -m slow
 def test_script_writes_json_and_table(tmp_path):
     _runs(tmp_path / "multirun")
     out = subprocess.run(

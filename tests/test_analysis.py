@@ -219,6 +219,7 @@ def test_gain_runner(tmp_path):
 
 
 # --------------------------------------------------------------------------------------------- noise
+@pytest.mark.slow  # default-suite budget (5 min on 2 cores); runs with -m slow
 def test_noise_inputs_compensated_integrator_destabilises(tmp_path):
     cfg = compose_cfg(["experiment=noise", "experiment.noise.amplitudes=[0.001,0.3,1.0]"], tmp_path)
     metrics, _ = train(cfg, tmp_path)
@@ -326,6 +327,7 @@ def test_smoke_budget_and_no_checkpoint(tmp_path, name, checkpoint):
         assert len(metrics["noise"]["rows"]) == 3
 
 
+@pytest.mark.slow  # default-suite budget (5 min on 2 cores); runs with -m slow
 def test_gain_and_noise_figures_and_tensorboard(tmp_path):
     for name in ("gain_study", "noise"):
         out = tmp_path / name

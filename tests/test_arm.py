@@ -229,6 +229,7 @@ def test_prepare_builds_everything_and_takes_a_given_network():
     assert given.network is net and given.twin_setup.model.models[0] is net
 
 
+@pytest.mark.slow  # default-suite budget (5 min on 2 cores); runs with -m slow
 def test_mismatch_perturbation_runs_the_grasp_protocol_without_payload(tmp_path):
     """``perturbation=mismatch``: the model believes m2 is 20 % lighter, no payload is grasped; the
     deviation from the twin with the true model is reported over the episode, falling with Λ."""
@@ -248,6 +249,7 @@ def test_mismatch_perturbation_runs_the_grasp_protocol_without_payload(tmp_path)
     assert runs["sds_gain_200"]["diverged"] == 1
 
 
+@pytest.mark.slow  # default-suite budget (5 min on 2 cores); runs with -m slow
 def test_no_checkpoint_when_switched_off(tmp_path):
     cfg = compose_cfg(["experiment=arm_grasp", "debug=smoke", "output.checkpoint=false"], tmp_path)
     metrics, _ = train(cfg, tmp_path)
@@ -305,6 +307,7 @@ def test_arm_grasp_reproduces_readme_table(grasp_metrics):
     assert runs["sds_gain_200"]["diverged_at_s"] == pytest.approx(0.31)
 
 
+@pytest.mark.slow  # default-suite budget (5 min on 2 cores); runs with -m slow
 def test_evaluate_an_arm_grasp_checkpoint_reproduces_the_run(grasp_metrics, tmp_path):
     """``evaluate`` rebuilds the checkpoint's model and runs the grasp protocol with it."""
     metrics, out = grasp_metrics
@@ -339,6 +342,7 @@ def test_with_params_rederives_inertias_from_new_masses_and_lengths():
     assert float(explicit.params["I2"]) == 0.5  # a given inertia is kept
 
 
+@pytest.mark.slow  # default-suite budget (5 min on 2 cores); runs with -m slow
 def test_payload_perturbation_in_the_generic_tracking_run():
     """perturbation=payload works in any tracking run: the exact-model case follows the payload
     too, and the deviations from it match SPEC §2.3 (Λ = 50: 0.232 rad, static 0.959 rad; 20 %)."""

@@ -166,6 +166,7 @@ def test_cli_evaluate_truncated_checkpoint(trained, tmp_path):
     assert "Traceback" not in proc.stderr
 
 
+@pytest.mark.slow  # default-suite budget (5 min on 2 cores); runs with -m slow
 def test_cli_evaluate_without_experiment_reevaluates_the_checkpoints_run(trained, tmp_path):
     """`evaluate.py checkpoint=X` alone runs the checkpoint's own experiment, perturbation and plant
     (the default experiment of the config is the learning run), and reproduces it bit for bit."""

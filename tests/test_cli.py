@@ -15,6 +15,7 @@ def _train(*args: str) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.slow  # default-suite budget (5 min on 2 cores); runs with -m slow
 def test_train_cli_writes_metrics(tmp_path):
     proc = _train("experiment=fig3", f"hydra.run.dir={tmp_path}", "output.tensorboard=false")
     assert proc.returncode == 0, proc.stderr
@@ -26,6 +27,7 @@ def test_train_cli_writes_metrics(tmp_path):
     assert (tmp_path / "fig3.png").is_file()
 
 
+@pytest.mark.slow  # default-suite budget (5 min on 2 cores); runs with -m slow
 def test_train_cli_misspelled_key(tmp_path):
     proc = _train("sim.dtt=1", f"hydra.run.dir={tmp_path}")
     assert proc.returncode != 0
@@ -41,6 +43,7 @@ def test_train_cli_bad_value(tmp_path):
     assert not (tmp_path / "checkpoint.pt").exists()
 
 
+@pytest.mark.slow  # default-suite budget (5 min on 2 cores); runs with -m slow
 def test_command_line_wins_over_the_smoke_budget(tmp_path):
     proc = _train("experiment=fig3", "debug=smoke", "experiment.phase_s=10", f"hydra.run.dir={tmp_path}")
     assert proc.returncode == 0, proc.stderr

@@ -24,13 +24,13 @@ from sdsnet.sim.compiled import AUTO_MIN_EAGER_S, check_compile, predicted_eager
 PCT_TOL = 1e-9
 
 
-def _both_ways(*overrides: str):  # noqa: ANN202
+def _both_ways(*overrides: str, choices: tuple[bool, ...] = (False, True)):  # noqa: ANN202
     """The experiment's own rollout (its setup, noise and events), eager and compiled."""
     cfg = compose_cfg(list(overrides))
     experiment = make_experiment(cfg)
     setup = getattr(experiment, "twin_setup", None) or experiment.setup
     results = []
-    for choice in (False, True):
+    for choice in choices:
         run_cfg = cfg.copy()
         run_cfg.sim.compile = choice
         results.append(simulate(run_cfg, setup, generator=torch.Generator().manual_seed(0)))
@@ -54,6 +54,7 @@ def _assert_same(eager, fast) -> None:  # noqa: ANN001
     torch.testing.assert_close(fast.u[:, kept], eager.u[:, kept], rtol=1e-9, atol=1e-12, equal_nan=True)
 
 
+@pytest.mark.slow  # default-suite budget (5 min on 2 cores); runs with -m slow
 def test_fig3_compiled_equals_eager():
     eager, fast = _both_ways("experiment=fig3")
     _assert_same(eager, fast)
@@ -84,11 +85,14 @@ def test_compiled_equals_eager_everywhere(overrides):
         assert bool(eager.diverged.any()) and not bool(eager.diverged.all())
 
 
-def test_control_tv_is_the_recorded_controls_total_variation():
+@pytest.mark.parametrize(
+    "choices", [(False,), pytest.param((False, True), marks=pytest.mark.slow)], ids=["eager", "eager_and_compiled"]
+)  # the compiled kernel's control_tv with -m slow (it compiles: ~8 s); test_fig3_compiled_equals_eager too
+def test_control_tv_is_the_recorded_controls_total_variation(choices):
     """``control_tv`` against its definition on the recorded controls: ``Σ |u_k − u_{k−1}|`` over the
     control instants of the last ``tv_window_s`` of each phase (40 instants of 0.5 s for 20 s)."""
     cfg = compose_cfg(["experiment=fig3"])
-    eager, fast = _both_ways("experiment=fig3")
+    eager, *compiled = _both_ways("experiment=fig3", choices=choices)
     n_phases = eager.phase_end_error_pct.shape[0]
     per_phase = eager.u.shape[0] // n_phases
     window = round(20.0 / float(cfg.sim.control_dt))
@@ -97,7 +101,8 @@ def test_control_tv_is_the_recorded_controls_total_variation():
         seg = eager.u[(p + 1) * per_phase - window : (p + 1) * per_phase]  # (window, B, m)
         expected = seg.diff(dim=0).abs().sum(0)
         torch.testing.assert_close(eager.control_tv[p], expected, rtol=1e-12, atol=1e-15)
-        torch.testing.assert_close(fast.control_tv[p], expected, rtol=1e-8, atol=1e-12)
+        for fast in compiled:
+            torch.testing.assert_close(fast.control_tv[p], expected, rtol=1e-8, atol=1e-12)
     assert float(eager.control_tv.max()) > 0.0  # SDS is still adjusting u late in the first phase
 
 

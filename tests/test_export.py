@@ -117,6 +117,7 @@ def test_exported_main_job_program_reproduces_the_rollout(main_job):
         assert u.shape == w.shape == (batch, 2) and bool(torch.isfinite(u).all())
 
 
+@pytest.mark.slow  # default-suite budget (5 min on 2 cores); runs with -m slow
 def test_exported_program_runs_without_sdsnet(main_job, tmp_path):
     """Deployment code: torch only (``import sdsnet`` made to fail), the same controls."""
     _, out, _ = main_job

@@ -53,8 +53,8 @@ NETWORK_VARIANTS = {
 
 
 @pytest.mark.parametrize(
-    "variant", [pytest.param(v, marks=[pytest.mark.slow] if v == "llm" else []) for v in NETWORK_VARIANTS]
-)  # the LLM's resume (6 s) runs with -m slow; the toy model's and the PDA map's by default
+    "variant", [pytest.param(v, marks=[pytest.mark.slow] if v != "toy" else []) for v in NETWORK_VARIANTS]
+)  # the LLM's and the PDA map's resume (6-9 s each) run with -m slow; the toy model's by default
 def test_resume_gives_the_uninterrupted_result(tmp_path, variant):
     small = [SMALL[0], *NETWORK_VARIANTS[variant], *SMALL[3:]]
     full, _ = train(compose_cfg(small, tmp_path / "full"), tmp_path / "full")

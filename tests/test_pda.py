@@ -688,6 +688,7 @@ PLANNING = (  # the metrics of the planning episodes (evaluate reports them too;
 )
 
 
+@pytest.mark.slow  # default-suite budget (5 min on 2 cores); runs with -m slow
 def test_pda_obstacles_end_to_end_learns_and_the_checkpoint_evaluates(tmp_path):
     run_dir = tmp_path / "run"
     metrics, objects = train(_compose(SMALL), run_dir)
@@ -732,6 +733,7 @@ def test_pda_obstacles_end_to_end_learns_and_the_checkpoint_evaluates(tmp_path):
     assert {k: cli[k] for k in PLANNING} == {k: metrics[k] for k in PLANNING}
 
 
+@pytest.mark.slow  # default-suite budget (5 min on 2 cores); runs with -m slow
 def test_pda_obstacles_deterministic_and_validated(tmp_path):
     tiny = [*TINY, "output.checkpoint=false"]
     a, _ = train(_compose(tiny), tmp_path / "a")

@@ -56,6 +56,7 @@ def _assert_named_runs(sweep: Path, names: set[str]) -> None:
 
 
 # ------------------------------------------------------------------------------ basic launcher
+@pytest.mark.slow  # default-suite budget (5 min on 2 cores); runs with -m slow
 def test_multirun_failed_job_does_not_hide_the_others(tmp_path):
     """One bad job in a sweep: it is named on stderr, the other job still runs, the sweep exits non-zero."""
     proc = _train("-m", "experiment=fig3", "sim.dt=-1,0.01", "threads=1", f"hydra.sweep.dir={tmp_path}", *QUIET)
@@ -87,6 +88,7 @@ def test_set_threads():
 
 
 # ------------------------------------------------------------------------------ launchers
+@pytest.mark.slow  # default-suite budget (5 min on 2 cores); runs with -m slow
 def test_joblib_multirun_dirs_named_by_overrides(tmp_path):
     pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
     proc = _train(
