@@ -196,6 +196,7 @@ def small_compare(tmp_path_factory):
     return metrics, objects, out
 
 
+@pytest.mark.slow  # default-suite budget: the full fig3 + arm comparison with learning (~10 s)
 def test_compare_runner_small(small_compare):
     metrics, _, out = small_compare
     assert_no_nan(metrics)
@@ -228,6 +229,7 @@ def test_compare_runner_small(small_compare):
     assert not (out / "checkpoint.pt").exists()  # output.checkpoint=false: no checkpoint
 
 
+@pytest.mark.slow  # default-suite budget: the full fig3 + arm comparison with learning (~10 s)
 def test_compare_fig3_rows_match_readme(small_compare):
     """The fig3 benchmark is the shipped experiment=fig3 (untouched by the small arm settings)."""
     rows = {r["controller"]: r for r in small_compare[0]["table"] if r["benchmark"] == "fig3"}
@@ -238,6 +240,7 @@ def test_compare_fig3_rows_match_readme(small_compare):
     assert rows["sds"]["peak_deviation"] == pytest.approx(10.37, abs=0.01)
 
 
+@pytest.mark.slow  # default-suite budget: the full fig3 + arm comparison with learning (~10 s)
 def test_compare_benchmarks_are_the_shipped_experiments(small_compare):
     """Each benchmark is built by its own experiment class from the shipped config, and each controller
     from conf/controller/<name>.yaml with the benchmark's Λ (task.gain) and speed field."""

@@ -115,6 +115,7 @@ def _fig3_loop(batch: int, controller_cls=SDSController, **kwargs):  # noqa: ANN
     return plant, controller, Protocol(q0, setpoints, phase_s=5.0)
 
 
+@pytest.mark.slow  # a cold Inductor cache (a fresh clone: CI) makes these 10-30 s each; runs with -m slow
 @pytest.mark.parametrize("batch", [1, 3])
 def test_interval_compiles_once_without_graph_break(batch):
     """The bioreactor's SDS interval (controller + 50 fused Euler substeps + metrics) is one graph,
