@@ -4,7 +4,7 @@
 
 * ``PlantEnv(plant, batch_size=[B], device="cpu", dtype=torch.float32, **keywords)`` — a
   ``torchrl.envs.EnvBase`` over the same batched simulation as the gymnasium envs
-  (``sdsnet.envs.gym._Batch.step``: tensors stay on ``device``, no numpy). ``plant`` is
+  (``sdsnet.envs.batch._Batch.step``: tensors stay on ``device``, no numpy). ``plant`` is
   ``"bioreactor"``, ``"arm"``, ``"linear"`` or a ``ControlAffinePlant``; the keywords are those of
   ``sdsnet.envs.gym.PlantEnv`` (``plant_params``/``plant_scale`` — lists of ``B`` values for
   per-element parameters —, ``dt``, ``control_dt``, ``integrator``, ``episode_s``, the start and
