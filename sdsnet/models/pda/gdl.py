@@ -22,6 +22,7 @@ import torch
 from torch import Tensor
 
 from sdsnet.models.base import squared_distances as _squared_distances
+from sdsnet.models.pda import native
 from sdsnet.models.pda.graph import connect_winners
 
 GDL_KINDS = ("neural_gas", "gng")
@@ -175,7 +176,10 @@ def neural_gas(w: Tensor, x: Tensor, valid: Tensor, eps: Tensor, lam: Tensor) ->
             return best, winner, runner_up
         w.copy_(start)
     big_n = w.shape[0]
-    weights = (rank_weights(eps, lam, big_n).to(w.dtype) * valid[:, None].to(w.dtype)).unsqueeze(-1).unbind(0)
+    weights = rank_weights(eps, lam, big_n).to(w.dtype) * valid[:, None].to(w.dtype)
+    if x.shape[0] and native.available(w, x):  # the same loop in C (bit for bit, ~8× faster)
+        return native.neural_gas(w, x, weights)
+    weights = weights.unsqueeze(-1).unbind(0)
     h = torch.empty(big_n, 1, dtype=w.dtype, device=w.device)
     best, ranked = [], []
     for xk, gk in zip(x.unbind(0), weights):

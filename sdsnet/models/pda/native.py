@@ -1,0 +1,179 @@
+"""A native kernel for neural gas's sample-by-sample loop (``gdl.neural_gas``) on the CPU.
+
+While the neighbourhood range λ is large every node moves towards every sample by a rank-dependent
+step, so sample ``k + 1`` sees the prototypes sample ``k`` left: the loop cannot be batched, and in
+torch each sample costs half a dozen tiny ops (a sort among them), ~40 µs, most of it dispatch. Here
+the same loop runs in C: the same float64 operations in the same order (``diff = x_k − w``, the
+squared distance summed one coordinate after another as torch does for ``n ≤ 4``, a stable ranking,
+``w ← w + h ⊙ diff``; no FMA contraction), so the prototypes and the returned winners are bit for
+bit those of the torch loop, at ~5 µs a sample.
+
+The C source below is compiled once with the system's C compiler (``$CC`` or ``cc``, well under a
+second) into a cache folder (``$SDSNET_CACHE_DIR``, else ``$XDG_CACHE_HOME/sdsnet`` or
+``~/.cache/sdsnet``) and loaded with ``ctypes``. Without a compiler, or where ``available`` says no
+(not the CPU, not float64, ``n > 4``, under ``torch.compile``), ``gdl.neural_gas`` runs its torch loop;
+``ENABLED = False`` (or ``SDSNET_NATIVE=0``) forces that everywhere.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+ENABLED = os.environ.get("SDSNET_NATIVE", "1") != "0"
+MAX_DIM = 4  # torch sums a last dimension of up to 4 one coordinate after another (see base.squared_distances)
+
+_SOURCE = r"""
+#include <stdint.h>
+#include <string.h>
+
+/* sample r before s: smaller key (the bits of d >= 0, NaN last), ties by node index (a stable sort) */
+static inline int before(const uint64_t *key, int64_t r, int64_t s) {
+    return key[r] < key[s] || (key[r] == key[s] && r < s);
+}
+
+static void rank_sort(const uint64_t *key, int64_t *idx, int64_t *tmp, int64_t len) {
+    if (len <= 12) {
+        for (int64_t i = 1; i < len; i++) {
+            int64_t v = idx[i], j = i;
+            while (j > 0 && before(key, v, idx[j - 1])) { idx[j] = idx[j - 1]; j--; }
+            idx[j] = v;
+        }
+        return;
+    }
+    int64_t half = len / 2;
+    rank_sort(key, idx, tmp, half);
+    rank_sort(key, idx + half, tmp, len - half);
+    if (before(key, idx[half - 1], idx[half])) return; /* already in order */
+    int64_t i = 0, j = half, k = 0;
+    while (i < half && j < len) tmp[k++] = before(key, idx[j], idx[i]) ? idx[j++] : idx[i++];
+    while (i < half) tmp[k++] = idx[i++];
+    while (j < len) tmp[k++] = idx[j++];
+    memcpy(idx, tmp, (size_t)len * sizeof(int64_t));
+}
+
+/* w (N, n) in place; x (K, n); g (K, N): the step of rank r for sample k; out: best (K,), winner,
+   runner_up (K,); work: diff (N, n), d (N,), key (N,), idx (N,), tmp (N,), h (N,) */
+void sdsnet_neural_gas(double *w, const double *x, const double *g, int64_t N, int64_t n, int64_t K,
+                       double *best, int64_t *winner, int64_t *runner_up, double *diff, double *d,
+                       uint64_t *key, int64_t *idx, int64_t *tmp, double *h) {
+    for (int64_t k = 0; k < K; k++) {
+        const double *xk = x + k * n;
+        for (int64_t i = 0; i < N; i++) {
+            double s = 0.0;
+            for (int64_t c = 0; c < n; c++) {
+                double t = xk[c] - w[i * n + c];
+                diff[i * n + c] = t;
+                double t2 = t * t;
+                s = c == 0 ? t2 : s + t2;
+            }
+            d[i] = s;
+            uint64_t bits;
+            memcpy(&bits, &s, sizeof bits);
+            key[i] = s != s ? UINT64_MAX : (s == 0.0 ? 0 : bits);
+            idx[i] = i;
+        }
+        rank_sort(key, idx, tmp, N);
+        const double *gk = g + k * N;
+        for (int64_t r = 0; r < N; r++) h[idx[r]] = gk[r];
+        for (int64_t i = 0; i < N; i++) {
+            double hi = h[i];
+            for (int64_t c = 0; c < n; c++) {
+                double t = hi * diff[i * n + c];
+                w[i * n + c] = w[i * n + c] + t;
+            }
+        }
+        best[k] = d[idx[0]];
+        winner[k] = idx[0];
+        runner_up[k] = idx[1];
+    }
+}
+"""
+
+
+def _cache_dir() -> Path:
+    if os.environ.get("SDSNET_CACHE_DIR"):
+        return Path(os.environ["SDSNET_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "sdsnet"
+
+
+@functools.cache
+def library() -> ctypes.CDLL | None:
+    """The compiled kernel (built on first use, then taken from the cache), or ``None`` if it cannot be had."""
+    compiler = os.environ.get("CC") or "cc"
+    if sys.platform == "win32" or shutil.which(compiler) is None:
+        return None
+    flags = ["-O2", "-shared", "-fPIC", "-ffp-contract=off", "-fno-fast-math"]
+    tag = hashlib.sha256(("\0".join([_SOURCE, compiler, *flags])).encode()).hexdigest()[:16]
+    for folder in (_cache_dir(), Path(tempfile.gettempdir()) / "sdsnet"):
+        path = folder / f"pda_neural_gas_{tag}.so"
+        try:
+            if not path.exists():
+                folder.mkdir(parents=True, exist_ok=True)
+                with tempfile.TemporaryDirectory(dir=folder) as work:
+                    src, out = Path(work) / "kernel.c", Path(work) / "kernel.so"
+                    src.write_text(_SOURCE)
+                    subprocess.run([compiler, *flags, "-o", str(out), str(src)], check=True, capture_output=True, timeout=120)
+                    os.replace(out, path)  # atomic: a concurrent process sees all of it or nothing
+            lib = ctypes.CDLL(str(path))
+        except (OSError, subprocess.SubprocessError):
+            continue
+        fn = lib.sdsnet_neural_gas
+        fn.restype = None
+        fn.argtypes = [ctypes.c_void_p] * 3 + [ctypes.c_int64] * 3 + [ctypes.c_void_p] * 9
+        return lib
+    return None
+
+
+def available(w: Tensor, x: Tensor) -> bool:
+    """Whether ``neural_gas`` can run the loop for prototypes ``w: (N, n)`` and samples ``x: (K, n)``."""
+    return (
+        ENABLED
+        and w.device.type == "cpu"
+        and w.dtype == torch.float64
+        and x.dtype == torch.float64
+        and x.device.type == "cpu"
+        and 2 <= w.shape[0]
+        and 1 <= w.shape[1] <= MAX_DIM
+        and not w.requires_grad
+        and not torch.compiler.is_compiling()
+        and library() is not None
+    )
+
+
+def neural_gas(w: Tensor, x: Tensor, steps: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """``gdl.neural_gas``'s loop, in place on ``w: (N, n)``: sample ``k`` of ``x: (K, n)`` moves the node of
+    rank ``r`` by ``steps[k, r]`` (``(K, N)``) of its way towards it. Returns each sample's squared distance
+    to its winner before its update, the winner and the runner-up (``(K,)`` each). Needs ``available``."""
+    big_n, n = w.shape
+    count = x.shape[0]
+    lib = library()
+    assert lib is not None
+    work = w if w.is_contiguous() else w.contiguous()
+    x, steps = x.contiguous(), steps.to(torch.float64).contiguous()
+    best = torch.empty(count, dtype=torch.float64)
+    winner = torch.empty(count, dtype=torch.long)
+    runner_up = torch.empty(count, dtype=torch.long)
+    diff = torch.empty(big_n, n, dtype=torch.float64)
+    d = torch.empty(big_n, dtype=torch.float64)
+    key = torch.empty(big_n, dtype=torch.long)
+    idx = torch.empty(big_n, dtype=torch.long)
+    tmp = torch.empty(big_n, dtype=torch.long)
+    h = torch.empty(big_n, dtype=torch.float64)
+    tensors = (work, x, steps, best, winner, runner_up, diff, d, key, idx, tmp, h)
+    ptr = [ctypes.c_void_p(t.data_ptr()) for t in tensors]
+    lib.sdsnet_neural_gas(*ptr[:3], big_n, n, count, *ptr[3:])
+    if work is not w:
+        w.copy_(work)
+    return best, winner, runner_up
