@@ -144,6 +144,7 @@ class PDAMap(PlanningMixin, LearnedInverse):
         self.register_buffer("node_cross", torch.zeros(start, d, m, dtype=dtype))
         self.register_buffer("gdl_steps", torch.zeros((), dtype=torch.long))
         self._fit: Tensor | None = None
+        self._blend: tuple | None = None  # the last smooth blend (``_smooth_blend``)
 
     # ------------------------------------------------------------------ GDL: nodes and competition
     @property
@@ -231,8 +232,9 @@ class PDAMap(PlanningMixin, LearnedInverse):
         pairs' actions before the step."""
         dtype = self.prototypes.dtype
         with torch.no_grad():
-            err = (self(q, qdot) - u.to(dtype)).pow(2).sum(-1)
-        loss = (err * valid.to(dtype)).sum() / (valid.sum().to(dtype).clamp(min=1.0) * self.m)
+            err = (self._predict(q, qdot, valid) - u.to(dtype)).pow(2).sum(-1)
+        # = (err * valid).sum() while err is finite (the rows left out may hold anything there)
+        loss = torch.where(valid, err, 0.0).sum() / (valid.sum().to(dtype).clamp(min=1.0) * self.m)
         stats = self._geometry(q, inside)
         stats.update(self._associate(q, qdot, u, inside))
         stats["loss"] = loss
@@ -381,13 +383,49 @@ class PDAMap(PlanningMixin, LearnedInverse):
         theta = self._fitted()
         x = self._x(q)
         z = readout.features(qdot.to(theta.dtype), x, theta.shape[-1])
-        d2 = self._sqdist(x)
         if self.readout == "smooth":
-            return readout.smooth(theta, d2, self.adjacency, self._width(), z)
+            return readout.apply(self._smooth_blend(q, x, theta), z)
+        d2 = self._sqdist(x)
         if self.blend == 1:
             return readout.affine(theta, d2.argmin(dim=-1), z)
         near = d2.topk(self.blend, dim=-1, largest=False)
         return readout.blended(theta, near.indices, near.values, self._width(), z)
+
+    def _predict(self, q: Tensor, qdot: Tensor, rows: Tensor) -> Tensor:
+        """``forward(q, qdot)`` on the rows of bool ``rows: (B,)``; the other rows (zeros in ``q``) may hold
+        any finite or non-finite values (with the smooth read-out: those of the last states it was read at)."""
+        if self.readout != "smooth":
+            return self(q, qdot)
+        theta = self._fitted()
+        x = self._x(q)
+        z = readout.features(qdot.to(theta.dtype), x, theta.shape[-1])
+        return readout.apply(self._smooth_blend(q, x, theta, rows), z)
+
+    def _smooth_blend(self, q: Tensor, x: Tensor, theta: Tensor, rows: Tensor | None = None) -> Tensor:
+        """``readout.smooth_blend`` at the states ``q`` (normalised ``x``): ``(B, m, d)``.
+
+        The blend depends on the state only, and per control step the map is read at one state three
+        times (the controller's ``p(q, v_des)`` and ``p(q, q̂̇)``, then the loss of the pairs learnt
+        there), so the last blend is kept (on the CPU, eagerly, without autograd) and reused while ``q``,
+        ``Θ``, the prototypes and the GCs are what it was made from; with ``rows`` (bool ``(B,)``) only those
+        rows of ``q`` must match (the others are zero). The same numbers as computing it again."""
+        made_of = (theta, self.prototypes, self.adjacency)
+        versions = (self.prototypes._version, self.adjacency._version, self._width())
+        caching = q.device.type == "cpu" and not q.requires_grad and not torch.compiler.is_compiling()
+        cache = self._blend if caching else None
+        if (
+            cache is not None
+            and all(a is b for a, b in zip(cache[0], made_of))
+            and cache[1] == versions
+            and cache[2].shape == q.shape
+            and cache[2].dtype == q.dtype
+        ):
+            kept = cache[2] if rows is None else torch.where(rows.unsqueeze(-1), cache[2], 0.0)
+            if torch.equal(kept, q):  # a host read: free on the CPU
+                return cache[3]
+        blend = readout.smooth_blend(theta, self._sqdist(x), self.adjacency, self._width())
+        self._blend = (made_of, versions, q.detach().clone(), blend) if caching and not blend.requires_grad else None
+        return blend
 
     def _width(self) -> float:
         return self.coverage_width if self.coverage_width is not None else self.num_nodes ** (-1.0 / self.n)

@@ -125,22 +125,58 @@ def smooth(theta: Tensor, d2: Tensor, adjacency: Tensor, width: float, z: Tensor
     ``α`` — and ``u`` — is continuous in ``q`` (and affine in ``q̇``): no chattering across cell
     boundaries. Activities are taken relative to the winner's (``exp(−(d² − d²_min)/2σ²)``), which
     cancels in the normalisation and cannot underflow far from the map.
+
+    The same as ``apply(smooth_blend(theta, d2, adjacency, width), z)``: the blend depends on the state
+    only, so a caller with several ``q̇`` for one state can reuse it.
     """
+    return apply(smooth_blend(theta, d2, adjacency, width), z)
+
+
+def smooth_blend(theta: Tensor, d2: Tensor, adjacency: Tensor, width: float) -> Tensor:
+    """``Σ_j α_j(q) Θ_j``: ``(B, m, d)``, the blended local inverse of ``smooth`` (``d2`` is left as it was)."""
     big_n = d2.shape[-1]
     k = min(3, big_n)
-    near = d2.topk(k, dim=-1, largest=False)
-    y = torch.exp(-(d2 - near.values[:, :1]) / (2.0 * width**2))  # (B, N), 1 at the winner
-    y_near = y.gather(1, near.indices)  # (B, k)
+    values, indices = _nearest_k(d2, k)
+    # y = exp(−(d² − d²_min)/2σ²), 1 at the winner; dividing by −2σ² is negating and dividing by 2σ²
+    y = (d2 - values[:, :1]).div_(-(2.0 * width**2)).exp_()  # (B, N)
+    y_near = y.gather(1, indices)  # (B, k)
     third = y_near[:, 2:3] if k == 3 else torch.zeros_like(y_near[:, :1])
     gate = (y_near[:, :2] - third).clamp_min(0.0)  # (B, 2): soft winner and runner-up
     gate[:, 0] += 1e-12  # a three-way tie (y_(1) = y_(3)) keeps the winner's neighbourhood in
-    top = near.indices[:, :2]
-    member = (gate.unsqueeze(-1) * adjacency[top].to(y.dtype)).sum(1).scatter_add_(1, top, gate)  # (B, N)
-    alpha = y * member
-    alpha = alpha / alpha.sum(-1, keepdim=True)  # > 0: the winner is in its own neighbourhood
+    top = indices[:, :2]
+    # Σ_r g_r [j ∈ N(i_r)], then the nodes themselves (a 0/1 times g is exact, so the sum is the one of
+    # the (B, 2, N) product summed over its middle dimension)
+    adj = adjacency.to(y.dtype)
+    member = adj[top[:, 0]].mul_(gate[:, :1])
+    if top.shape[1] > 1:
+        member.addcmul_(adj[top[:, 1]], gate[:, 1:2])
+    member.scatter_add_(1, top, gate)  # (B, N)
+    alpha = y.mul_(member)
+    alpha = alpha.div_(alpha.sum(-1, keepdim=True))  # > 0: the winner is in its own neighbourhood
     m, d = theta.shape[1], theta.shape[2]
-    theta_blend = (alpha @ theta.reshape(big_n, m * d)).reshape(-1, m, d)
-    return (theta_blend @ z.unsqueeze(-1)).squeeze(-1)
+    return (alpha @ theta.reshape(big_n, m * d)).reshape(-1, m, d)
+
+
+def apply(blend: Tensor, z: Tensor) -> Tensor:
+    """``u = Θ z`` for per-row local inverses ``blend: (B, m, d)`` and features ``z: (B, d)``: ``(B, m)``."""
+    return (blend @ z.unsqueeze(-1)).squeeze(-1)
+
+
+def _nearest_k(d2: Tensor, k: int) -> tuple[Tensor, Tensor]:
+    """The ``k`` smallest entries of each row of ``d2: (B, N)`` and their indices, in order: ``(B, k)`` each
+    (``topk``; eagerly, for a few ``k``, as many ``argmin`` passes, ties by index, ~3× faster)."""
+    if k > 3 or torch.compiler.is_compiling() or d2.requires_grad:
+        near = d2.topk(k, dim=-1, largest=False)
+        return near.values, near.indices
+    work = d2.clone() if k > 1 else d2
+    picked = []
+    for r in range(k):
+        i = work.argmin(-1, keepdim=True)
+        picked.append(i)
+        if r + 1 < k:
+            work.scatter_(1, i, math.inf)
+    indices = torch.cat(picked, dim=1)
+    return d2.gather(1, indices), indices
 
 
 def coverage(best_d2: Tensor, count: Tensor, width: float) -> Tensor:
