@@ -4,7 +4,8 @@ While the neighbourhood range λ is large every node moves towards every sample 
 step, so sample ``k + 1`` sees the prototypes sample ``k`` left: the loop cannot be batched, and in
 torch each sample costs half a dozen tiny ops (a sort among them), ~40 µs, most of it dispatch. Here
 the same loop runs in C: the same float64 operations in the same order (``diff = x_k − w``, the
-squared distance summed one coordinate after another as torch does for ``n ≤ 4``, a stable ranking,
+squared distance summed one coordinate after another as torch does for ``n ≤ 4``, a stable ranking
+(a bucket sort),
 ``w ← w + h ⊙ diff``; no FMA contraction), so the prototypes and the returned winners are bit for
 bit those of the torch loop, at ~5 µs a sample.
 
@@ -37,33 +38,43 @@ _SOURCE = r"""
 #include <stdint.h>
 #include <string.h>
 
-/* sample r before s: smaller key (the bits of d >= 0, NaN last), ties by node index (a stable sort) */
-static inline int before(const uint64_t *key, int64_t r, int64_t s) {
-    return key[r] < key[s] || (key[r] == key[s] && r < s);
-}
 
-static void rank_sort(const uint64_t *key, int64_t *idx, int64_t *tmp, int64_t len) {
-    if (len <= 12) {
-        for (int64_t i = 1; i < len; i++) {
-            int64_t v = idx[i], j = i;
-            while (j > 0 && before(key, v, idx[j - 1])) { idx[j] = idx[j - 1]; j--; }
-            idx[j] = v;
+/* idx = 0..N-1 ordered by (d, index), NaN last: a bucket sort (the buckets are monotone in d, filled in
+   index order), then an insertion sort by (key, index) inside each bucket. work: 2N + 2 int64 */
+static void rank_sort(const double *d, const uint64_t *key, int64_t *idx, int64_t *work, int64_t len) {
+    int64_t *bucket = work, *start = work + len; /* start: len + 2 entries */
+    double top = 0.0;
+    for (int64_t i = 0; i < len; i++)
+        if (d[i] > top) top = d[i]; /* NaN compares false */
+    int64_t nb = len; /* buckets 0..nb-1, and nb for NaN */
+    double scale = (top > 0.0 && top <= 1.7976931348623157e308) ? (double)(nb - 1) / top : 0.0;
+    for (int64_t b = 0; b <= nb + 1; b++) start[b] = 0;
+    for (int64_t i = 0; i < len; i++) {
+        int64_t b;
+        if (d[i] != d[i]) b = nb;
+        else {
+            double v = d[i] * scale;
+            b = v >= (double)(nb - 1) ? nb - 1 : (v > 0.0 ? (int64_t)v : 0);
         }
-        return;
+        bucket[i] = b;
+        start[b + 1]++;
     }
-    int64_t half = len / 2;
-    rank_sort(key, idx, tmp, half);
-    rank_sort(key, idx + half, tmp, len - half);
-    if (before(key, idx[half - 1], idx[half])) return; /* already in order */
-    int64_t i = 0, j = half, k = 0;
-    while (i < half && j < len) tmp[k++] = before(key, idx[j], idx[i]) ? idx[j++] : idx[i++];
-    while (i < half) tmp[k++] = idx[i++];
-    while (j < len) tmp[k++] = idx[j++];
-    memcpy(idx, tmp, (size_t)len * sizeof(int64_t));
+    for (int64_t b = 0; b <= nb; b++) start[b + 1] += start[b];
+    for (int64_t i = 0; i < len; i++) idx[start[bucket[i]]++] = i; /* start[b] now ends bucket b */
+    int64_t lo = 0;
+    for (int64_t b = 0; b <= nb; b++) {
+        int64_t hi = start[b];
+        for (int64_t p = lo + 1; p < hi; p++) {
+            int64_t v = idx[p], q = p;
+            while (q > lo && key[idx[q - 1]] > key[v]) { idx[q] = idx[q - 1]; q--; } /* equal keys: index order kept */
+            idx[q] = v;
+        }
+        lo = hi;
+    }
 }
 
 /* w (N, n) in place; x (K, n); g (K, N): the step of rank r for sample k; out: best (K,), winner,
-   runner_up (K,); work: diff (N, n), d (N,), key (N,), idx (N,), tmp (N,), h (N,) */
+   runner_up (K,); work: diff (N, n), d (N,), key (N,), idx (N,), tmp (2N + 2,), h (N,) */
 void sdsnet_neural_gas(double *w, const double *x, const double *g, int64_t N, int64_t n, int64_t K,
                        double *best, int64_t *winner, int64_t *runner_up, double *diff, double *d,
                        uint64_t *key, int64_t *idx, int64_t *tmp, double *h) {
@@ -83,7 +94,7 @@ void sdsnet_neural_gas(double *w, const double *x, const double *g, int64_t N, i
             key[i] = s != s ? UINT64_MAX : (s == 0.0 ? 0 : bits);
             idx[i] = i;
         }
-        rank_sort(key, idx, tmp, N);
+        rank_sort(d, key, idx, tmp, N);
         const double *gk = g + k * N;
         for (int64_t r = 0; r < N; r++) h[idx[r]] = gk[r];
         for (int64_t i = 0; i < N; i++) {
@@ -169,7 +180,7 @@ def neural_gas(w: Tensor, x: Tensor, steps: Tensor) -> tuple[Tensor, Tensor, Ten
     d = torch.empty(big_n, dtype=torch.float64)
     key = torch.empty(big_n, dtype=torch.long)
     idx = torch.empty(big_n, dtype=torch.long)
-    tmp = torch.empty(big_n, dtype=torch.long)
+    tmp = torch.empty(2 * big_n + 2, dtype=torch.long)
     h = torch.empty(big_n, dtype=torch.float64)
     tensors = (work, x, steps, best, winner, runner_up, diff, d, key, idx, tmp, h)
     ptr = [ctypes.c_void_p(t.data_ptr()) for t in tensors]
