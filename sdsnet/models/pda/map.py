@@ -15,7 +15,7 @@ import torch
 from torch import Tensor
 
 from sdsnet.models.base import LearnedInverse, to_floats
-from sdsnet.models.pda import gdl, graph, hebbian, readout
+from sdsnet.models.pda import gdl, graph, hebbian, native, readout
 from sdsnet.models.pda.gdl import GDL_KINDS, GNGSettings, NeuralGasSchedule
 from sdsnet.models.pda.planning import PlanningMixin
 from sdsnet.models.pda.readout import FITS, READOUTS, LocalFit
@@ -273,15 +273,21 @@ class PDAMap(PlanningMixin, LearnedInverse):
             self.journal(t)
         eps, lam, max_age = self.ng.at(self.gdl_steps, valid)
         best, winner, runner_up = gdl.neural_gas(self.prototypes, x, valid, eps, lam)
-        flat = (self.adjacency.view(-1), self.edge_age.view(-1))
+        if native.graph_available(self.adjacency, self.edge_age):  # the same, one sample after another in C
+            for t in (self.adjacency, self.edge_age):
+                self.journal(t)
+            touched = native.connect_winners(self.adjacency, self.edge_age, winner, runner_up, max_age, valid)
+            alive = torch.zeros(touched.shape, dtype=torch.bool)
+        else:
+            flat = (self.adjacency.view(-1), self.edge_age.view(-1))
 
-        def before(index: Tensor) -> None:
-            for t in flat:
-                self.journal(t, index)
+            def before(index: Tensor) -> None:
+                for t in flat:
+                    self.journal(t, index)
 
-        touched, alive = graph.connect_winners_batch(
-            self.adjacency, self.edge_age, winner, runner_up, max_age, valid, before=before
-        )
+            touched, alive = graph.connect_winners_batch(
+                self.adjacency, self.edge_age, winner, runner_up, max_age, valid, before=before
+            )
         if touched.numel():  # what died here had control connections (none elsewhere: they die with their edge)
             for t in self._edge_rows():
                 self.journal(t, touched)

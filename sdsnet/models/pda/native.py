@@ -109,6 +109,37 @@ void sdsnet_neural_gas(double *w, const double *x, const double *g, int64_t N, i
         runner_up[k] = idx[1];
     }
 }
+
+/* connect_winners for the valid samples in turn (competitive Hebbian learning with ageing), in place on
+   a symmetric adj (N, N) uint8 and age (N, N) int64: the winner's edges age by one, the winner-runner-up
+   edge is made (or refreshed) with age 0, the winner's edges older than limit[k] die. Writes the flat
+   indices (both directions) of the edges that died and are not alive at the end to dead; returns their
+   number. died: N*N zeroed bytes (work). */
+int64_t sdsnet_connect_winners(uint8_t *adj, int64_t *age, const int64_t *a, const int64_t *b, const double *limit,
+                               const uint8_t *valid, int64_t N, int64_t K, uint8_t *died, int64_t *dead) {
+    for (int64_t k = 0; k < K; k++) {
+        if (!valid[k]) continue;
+        int64_t w = a[k], r = b[k];
+        double T = limit[k];
+        uint8_t *aw = adj + w * N;
+        int64_t *gw = age + w * N;
+        for (int64_t j = 0; j < N; j++) gw[j] += aw[j];
+        aw[r] = 1;
+        adj[r * N + w] = 1;
+        gw[r] = 0;
+        for (int64_t j = 0; j < N; j++)
+            if (aw[j] && (double)gw[j] > T) {
+                aw[j] = 0;
+                adj[j * N + w] = 0;
+                died[w * N + j] = died[j * N + w] = 1;
+            }
+        for (int64_t j = 0; j < N; j++) age[j * N + w] = gw[j];
+    }
+    int64_t count = 0;
+    for (int64_t e = 0; e < N * N; e++)
+        if (died[e] && !adj[e]) dead[count++] = e;
+    return count;
+}
 """
 
 
@@ -143,6 +174,9 @@ def library() -> ctypes.CDLL | None:
         fn = lib.sdsnet_neural_gas
         fn.restype = None
         fn.argtypes = [ctypes.c_void_p] * 3 + [ctypes.c_int64] * 3 + [ctypes.c_void_p] * 9
+        fn = lib.sdsnet_connect_winners
+        fn.restype = ctypes.c_int64
+        fn.argtypes = [ctypes.c_void_p] * 6 + [ctypes.c_int64] * 2 + [ctypes.c_void_p] * 2
         return lib
     return None
 
@@ -188,3 +222,38 @@ def neural_gas(w: Tensor, x: Tensor, steps: Tensor) -> tuple[Tensor, Tensor, Ten
     if work is not w:
         w.copy_(work)
     return best, winner, runner_up
+
+
+def graph_available(adj: Tensor, age: Tensor) -> bool:
+    """Whether ``connect_winners`` can run for ``adj (N, N)`` bool and ``age (N, N)`` long."""
+    return (
+        ENABLED
+        and adj.device.type == "cpu"
+        and age.device.type == "cpu"
+        and adj.dtype == torch.bool
+        and age.dtype == torch.long
+        and adj.is_contiguous()
+        and age.is_contiguous()
+        and not torch.compiler.is_compiling()
+        and library() is not None
+    )
+
+
+def connect_winners(adj: Tensor, age: Tensor, winner: Tensor, runner_up: Tensor, max_age: Tensor, valid: Tensor) -> Tensor:
+    """``graph.connect_winners_batch`` (the same adjacency and ages), in place, one valid sample after another.
+
+    Returns the flat indices ``i·N + j`` (both directions) of the edges that died in the batch and are not
+    alive at its end: ``(E,)`` (``connect_winners_batch``'s touched edges that no longer live). Needs
+    ``graph_available``; assumes a symmetric ``adj`` and ``age``."""
+    big_n = adj.shape[0]
+    count = winner.shape[0]
+    lib = library()
+    assert lib is not None
+    winner, runner_up = winner.to(torch.long).contiguous(), runner_up.to(torch.long).contiguous()
+    limit, valid = max_age.to(torch.float64).contiguous(), valid.to(torch.bool).contiguous()
+    died = torch.zeros(big_n * big_n, dtype=torch.uint8)
+    dead = torch.empty(big_n * big_n, dtype=torch.long)
+    tensors = (adj, age, winner, runner_up, limit, valid)
+    ptr = [ctypes.c_void_p(t.data_ptr()) for t in tensors]
+    found = lib.sdsnet_connect_winners(*ptr, big_n, count, ctypes.c_void_p(died.data_ptr()), ctypes.c_void_p(dead.data_ptr()))
+    return dead[:found]
