@@ -274,9 +274,15 @@ class PDAMap(PlanningMixin, LearnedInverse):
         eps, lam, max_age = self.ng.at(self.gdl_steps, valid)
         best, winner, runner_up = gdl.neural_gas(self.prototypes, x, valid, eps, lam)
         if native.graph_available(self.adjacency, self.edge_age):  # the same, one sample after another in C
-            for t in (self.adjacency, self.edge_age):
-                self.journal(t)
-            touched = native.connect_winners(self.adjacency, self.edge_age, winner, runner_up, max_age, valid)
+            adj, age = self.adjacency, self.edge_age
+            touched, (index, adj0, age0) = native.connect_winners(adj, age, winner, runner_up, max_age, valid)
+
+            def undo(kept: Tensor) -> None:  # on the CPU: kept is read
+                if not bool(kept):
+                    adj.view(-1).index_copy_(0, index, adj0)
+                    age.view(-1).index_copy_(0, index, age0)
+
+            self.journal_undo(undo)
             alive = torch.zeros(touched.shape, dtype=torch.bool)
         else:
             flat = (self.adjacency.view(-1), self.edge_age.view(-1))

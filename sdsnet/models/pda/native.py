@@ -112,32 +112,56 @@ void sdsnet_neural_gas(double *w, const double *x, const double *g, int64_t N, i
 
 /* connect_winners for the valid samples in turn (competitive Hebbian learning with ageing), in place on
    a symmetric adj (N, N) uint8 and age (N, N) int64: the winner's edges age by one, the winner-runner-up
-   edge is made (or refreshed) with age 0, the winner's edges older than limit[k] die. Writes the flat
-   indices (both directions) of the edges that died and are not alive at the end to dead; returns their
-   number. died: N*N zeroed bytes (work). */
+   edge is made (or refreshed) with age 0, the winner's edges older than limit[k] die. Only the entries of
+   the edges this changes are written (both directions); each one's flat index and values before the batch
+   go to touched, old_adj, old_age (their number to *n_touched). Writes the flat indices of the edges that
+   died and are not alive at the end to dead and returns their number. flags: N*N zeroed bytes (work). */
+static inline void remember(int64_t e, const uint8_t *adj, const int64_t *age, uint8_t *flags, int64_t *touched,
+                            uint8_t *old_adj, int64_t *old_age, int64_t *n_touched) {
+    if (flags[e] & 1) return;
+    flags[e] |= 1;
+    touched[*n_touched] = e;
+    old_adj[*n_touched] = adj[e];
+    old_age[*n_touched] = age[e];
+    (*n_touched)++;
+}
+
 int64_t sdsnet_connect_winners(uint8_t *adj, int64_t *age, const int64_t *a, const int64_t *b, const double *limit,
-                               const uint8_t *valid, int64_t N, int64_t K, uint8_t *died, int64_t *dead) {
+                               const uint8_t *valid, int64_t N, int64_t K, uint8_t *flags, int64_t *dead,
+                               int64_t *touched, uint8_t *old_adj, int64_t *old_age, int64_t *n_touched) {
+    *n_touched = 0;
     for (int64_t k = 0; k < K; k++) {
         if (!valid[k]) continue;
         int64_t w = a[k], r = b[k];
         double T = limit[k];
         uint8_t *aw = adj + w * N;
         int64_t *gw = age + w * N;
-        for (int64_t j = 0; j < N; j++) gw[j] += aw[j];
+        for (int64_t j = 0; j < N; j++) {
+            if (!aw[j] && j != r) continue;
+            remember(w * N + j, adj, age, flags, touched, old_adj, old_age, n_touched);
+            remember(j * N + w, adj, age, flags, touched, old_adj, old_age, n_touched);
+            if (aw[j]) gw[j] += 1;
+        }
         aw[r] = 1;
         adj[r * N + w] = 1;
         gw[r] = 0;
-        for (int64_t j = 0; j < N; j++)
-            if (aw[j] && (double)gw[j] > T) {
+        for (int64_t j = 0; j < N; j++) {
+            if (!aw[j]) continue;
+            if ((double)gw[j] > T) {
                 aw[j] = 0;
                 adj[j * N + w] = 0;
-                died[w * N + j] = died[j * N + w] = 1;
+                flags[w * N + j] |= 2;
+                flags[j * N + w] |= 2;
             }
-        for (int64_t j = 0; j < N; j++) age[j * N + w] = gw[j];
+            age[j * N + w] = gw[j];
+        }
+        age[r * N + w] = gw[r];
     }
     int64_t count = 0;
-    for (int64_t e = 0; e < N * N; e++)
-        if (died[e] && !adj[e]) dead[count++] = e;
+    for (int64_t i = 0; i < *n_touched; i++) {
+        int64_t e = touched[i];
+        if ((flags[e] & 2) && !adj[e]) dead[count++] = e;
+    }
     return count;
 }
 """
@@ -176,7 +200,7 @@ def library() -> ctypes.CDLL | None:
         fn.argtypes = [ctypes.c_void_p] * 3 + [ctypes.c_int64] * 3 + [ctypes.c_void_p] * 9
         fn = lib.sdsnet_connect_winners
         fn.restype = ctypes.c_int64
-        fn.argtypes = [ctypes.c_void_p] * 6 + [ctypes.c_int64] * 2 + [ctypes.c_void_p] * 2
+        fn.argtypes = [ctypes.c_void_p] * 6 + [ctypes.c_int64] * 2 + [ctypes.c_void_p] * 6
         return lib
     return None
 
@@ -239,21 +263,29 @@ def graph_available(adj: Tensor, age: Tensor) -> bool:
     )
 
 
-def connect_winners(adj: Tensor, age: Tensor, winner: Tensor, runner_up: Tensor, max_age: Tensor, valid: Tensor) -> Tensor:
+def connect_winners(
+    adj: Tensor, age: Tensor, winner: Tensor, runner_up: Tensor, max_age: Tensor, valid: Tensor
+) -> tuple[Tensor, tuple[Tensor, Tensor, Tensor]]:
     """``graph.connect_winners_batch`` (the same adjacency and ages), in place, one valid sample after another.
 
     Returns the flat indices ``i·N + j`` (both directions) of the edges that died in the batch and are not
-    alive at its end: ``(E,)`` (``connect_winners_batch``'s touched edges that no longer live). Needs
-    ``graph_available``; assumes a symmetric ``adj`` and ``age``."""
+    alive at its end, ``(E,)`` (``connect_winners_batch``'s touched edges that no longer live), and
+    ``(index, adj, age)``: the flat indices of the entries it wrote with what they held before (to undo
+    it). Needs ``graph_available``; assumes a symmetric ``adj`` and ``age``."""
     big_n = adj.shape[0]
     count = winner.shape[0]
     lib = library()
     assert lib is not None
     winner, runner_up = winner.to(torch.long).contiguous(), runner_up.to(torch.long).contiguous()
     limit, valid = max_age.to(torch.float64).contiguous(), valid.to(torch.bool).contiguous()
-    died = torch.zeros(big_n * big_n, dtype=torch.uint8)
-    dead = torch.empty(big_n * big_n, dtype=torch.long)
+    size = big_n * big_n
+    flags = torch.zeros(size, dtype=torch.uint8)
+    dead, touched, old_age = (torch.empty(size, dtype=torch.long) for _ in range(3))
+    old_adj = torch.empty(size, dtype=torch.bool)
+    n_touched = ctypes.c_int64(0)
     tensors = (adj, age, winner, runner_up, limit, valid)
     ptr = [ctypes.c_void_p(t.data_ptr()) for t in tensors]
-    found = lib.sdsnet_connect_winners(*ptr, big_n, count, ctypes.c_void_p(died.data_ptr()), ctypes.c_void_p(dead.data_ptr()))
-    return dead[:found]
+    work = [ctypes.c_void_p(t.data_ptr()) for t in (flags, dead, touched, old_adj, old_age)]
+    found = lib.sdsnet_connect_winners(*ptr, big_n, count, *work, ctypes.byref(n_touched))
+    k = n_touched.value
+    return dead[:found], (touched[:k], old_adj[:k], old_age[:k])
