@@ -107,6 +107,9 @@ class LLMInverse(LearnedInverse):
         self.register_buffer("_schedule", torch.tensor(table, dtype=f64), persistent=False)
         if topology == "lattice":  # squared lattice distances between nodes, for the neighbourhood
             self.register_buffer("_lattice_d2", squared_distances(lattice, lattice), persistent=False)
+        # working memory of learn and forward, kept between calls: (B, N)- and (N, p, B)-sized
+        # temporaries allocated afresh cost their page faults, about as much as their arithmetic
+        self._scratch_buffers: dict[str, Tensor] = {}
 
     def num_units(self) -> int:
         return int(self.prototypes.shape[0])
@@ -140,21 +143,56 @@ class LLMInverse(LearnedInverse):
             parts.append(qn[:, None, :].expand(-1, rel.shape[1], -1) if nodes is None else qn)
         return torch.cat(parts, dim=-1)
 
+    def _scratch(self, name: str, *shape: int, like: Tensor) -> Tensor:
+        """A contiguous ``shape`` tensor in working memory kept between calls (see ``__init__``); its
+        contents are undefined, and it stays valid until the next request for ``name``."""
+        if torch.compiler.is_compiling():  # traced (a compiled rollout): plain temporaries
+            return torch.empty(shape, dtype=like.dtype, device=like.device)
+        size = math.prod(shape)
+        buf = self._scratch_buffers.get(name)
+        if buf is None or buf.numel() < size or buf.dtype != like.dtype or buf.device != like.device:
+            buf = torch.empty(size, dtype=like.dtype, device=like.device)
+            self._scratch_buffers[name] = buf
+        return buf[:size].view(shape)
+
     def _distances(self, x: Tensor) -> Tensor:
-        return squared_distances(x, self.prototypes)  # (B, N)
+        """``‖x_b − w_r‖²``: ``(B, N)``, the values of ``squared_distances(x, w)`` (for dim ≤ 4 the
+        coordinates summed one after another), with each coordinate made contiguous first so that
+        the broadcast differences vectorise (``x[:, j]`` itself has stride dim). Only for finding
+        winners (no gradient; the result lives in working memory until the next call)."""
+        d = x.shape[-1]
+        if not 1 <= d <= 4:
+            return squared_distances(x.detach(), self.prototypes)
+        xs, ws = x.detach().T.contiguous(), self.prototypes.T.contiguous()  # (dim, B), (dim, N)
+        shape = (x.shape[0], ws.shape[1])
+        out = torch.sub(xs[0, :, None], ws[0], out=self._scratch("dist", *shape, like=xs)).square_()
+        tmp = self._scratch("dist_term", *shape, like=xs) if d > 1 else None
+        for j in range(1, d):
+            out += torch.sub(xs[j, :, None], ws[j], out=tmp).square_()
+        return out
+
+    @staticmethod
+    def _winners(dist: Tensor) -> Tensor:
+        """``argmin`` over the nodes (the first of equal distances), as ``min``'s indices (faster on the CPU)."""
+        return dist.min(-1).indices
 
     def forward(self, q: Tensor, qdot: Tensor) -> Tensor:
         x = self._location(q, qdot)
-        winner = self._distances(x).argmin(-1)
+        return self._predict(x, qdot, self._winners(self._distances(x)))
+
+    def _predict(self, x: Tensor, qdot: Tensor, winner: Tensor) -> Tensor:
+        """The winner's local model at ``x``: ``(B, m)``."""
         z = self._regressor(x, qdot, winner)
         return torch.einsum("bmp,bp->bm", self.theta[winner], z)
 
     # ----------------------------------------------------------------------------- learning
-    def _neighbourhood(self, dist: Tensor, winner: Tensor, sigma: Tensor, two_sigma2: Tensor) -> Tensor:
+    def _neighbourhood(self, dist: Tensor | None, winner: Tensor, sigma: Tensor, two_sigma2: Tensor) -> Tensor:
         """``h: (B, N)``: lattice Gaussian around the winner, or neural-gas rank decay (``sigma``, ``two_sigma2``
-        = 2σ²: 0-dim)."""
+        = 2σ²: 0-dim; ``dist``: the graph's distances, unused on the lattice)."""
         if self.topology == "lattice":
-            return torch.exp(-self._lattice_d2 / two_sigma2)[winner]
+            table = torch.exp(-self._lattice_d2 / two_sigma2)
+            out = self._scratch("h", winner.shape[0], table.shape[1], like=table)
+            return torch.index_select(table, 0, winner, out=out)
         rank = dist.argsort(-1).argsort(-1).to(dist.dtype)
         return torch.exp(-rank / sigma)
 
@@ -169,40 +207,46 @@ class LLMInverse(LearnedInverse):
         Those rows are indexed out (one host read): the sums over the batch then add up exactly the
         terms, in the order, of a batch holding only them. (Zero-weighted rows would change how
         the matrix products group their sums, by an ulp, and the closed loop carries such
-        differences far: the README's LLM numbers are those of this order.)"""
+        differences far: the README's LLM numbers are those of this order.) The distances and
+        winners of every pair are computed once, for the step and for the loss."""
         for t in (self.theta, self.prototypes, self.hits, self.steps):
             self.journal(t)
         rates = self._rates()
         eps, eps_out, sigma, two_sigma2 = rates[0], rates[1], rates[2], rates[3]
         x_all = self._location(q, qdot)
+        dist_all = self._distances(x_all)
+        winner_all = self._winners(dist_all)
         rows = inside.nonzero().squeeze(-1)
         everything = rows.numel() == q.shape[0]
-        x, qd, u_in = (x_all, qdot, u) if everything else (x_all[rows], qdot[rows], u[rows])
+        if everything:
+            x, qd, u_in, dist_in, winner_in = x_all, qdot, u, dist_all, winner_all
+        else:
+            x, qd, u_in, winner_in = x_all[rows], qdot[rows], u[rows], winner_all[rows]
+            dist_in = dist_all[rows] if self.topology == "graph" else dist_all  # the lattice's h needs no distances
         count = self.num_units()
         weight = torch.zeros(count, dtype=u.dtype, device=u.device)  # Σ_b h_rb
         pull = torch.zeros_like(self.prototypes)  # Σ_b h_rb (x_b − w_r)
         correction = torch.zeros_like(self.theta)  # Σ_b h_rb e_rb z_rbᵀ/‖z_rb‖²
         sq_err = torch.zeros((), dtype=u.dtype, device=u.device)
+        local = self._local_node_major if self._node_major() else self._local_reference
         chunk = max(1, CHUNK_ELEMENTS // count)
         for start in range(0, x.shape[0], chunk):
             sl = slice(start, start + chunk)
             xb, qdb, ub = x[sl], qd[sl], u_in[sl]
-            dist = self._distances(xb)
-            winner = dist.argmin(-1)
+            dist, winner = (dist_in[sl] if self.topology == "graph" else None), winner_in[sl]
             h = self._neighbourhood(dist, winner, sigma, two_sigma2)
-            z = self._regressor(xb, qdb)  # (b, N, p)
-            err = ub[:, None, :] - torch.einsum("nmp,bnp->bnm", self.theta, z)  # every node's local error
-            sq_err = sq_err + err.gather(1, winner[:, None, None].expand(-1, 1, self.m)).pow(2).sum()
-            weight += h.sum(0)
-            pull += h.T @ xb - h.sum(0)[:, None] * self.prototypes
-            scaled = (h[..., None] * err) / z.pow(2).sum(-1, keepdim=True)  # (b, N, m)
-            correction += torch.einsum("bnm,bnp->nmp", scaled, z)
+            sq, corr = local(xb, qdb, ub, winner, h)
+            sq_err = sq_err + sq
+            h_sum = h.sum(0)
+            weight += h_sum
+            pull += h.T @ xb - h_sum[:, None] * self.prototypes
+            correction += corr
             self.hits.index_add_(0, winner, torch.ones_like(winner, dtype=self.hits.dtype))
         if everything:  # the error of every pair given, before the step
             loss = sq_err / u.numel()
         else:
             with torch.no_grad():
-                sq = (self(q, qdot) - u).pow(2).sum(-1)
+                sq = (self._predict(x_all, qdot, winner_all) - u).pow(2).sum(-1)
             loss = (sq * valid.to(u.dtype)).sum() / (valid.sum() * self.m)
         # ε' / norm as torch evaluates a Python number over a tensor (reciprocal, then product)
         inv_norm = weight.clamp(min=1.0).reciprocal()
@@ -213,6 +257,61 @@ class LLMInverse(LearnedInverse):
         self.prototypes.add_(move)
         self.steps += 1
         return {"loss": loss, "eps": eps, "eps_out": eps_out, "sigma": sigma}
+
+    # Every node's local error e_rb = u_b − θ_r z_rb and the correction Σ_b h_rb e_rb z_rbᵀ/‖z_rb‖² of one
+    # chunk, two ways with the same numbers. The reference lays the regressors out sample-major,
+    # ``(b, N, p)``, as the rules read; the node-major layout, ``(N, p, b)``, builds them from
+    # contiguous rows and hands the matrix products operands that give the same sums bit for bit
+    # (checked for m ≥ 2: with m = 1 the BLAS takes another path, so the reference runs there).
+    def _node_major(self) -> bool:
+        return self.m >= 2 and self.theta.device.type == "cpu"
+
+    def _local_reference(self, xb: Tensor, qdb: Tensor, ub: Tensor, winner: Tensor, h: Tensor) -> tuple[Tensor, ...]:
+        """``(Σ_b e_{s_b b}², correction (N, m, p))`` from ``(b, N, p)`` regressors."""
+        z = self._regressor(xb, qdb)  # (b, N, p)
+        err = ub[:, None, :] - torch.einsum("nmp,bnp->bnm", self.theta, z)  # every node's local error
+        sq = err.gather(1, winner[:, None, None].expand(-1, 1, self.m)).pow(2).sum()
+        scaled = (h[..., None] * err) / z.pow(2).sum(-1, keepdim=True)  # (b, N, m)
+        return sq, torch.einsum("bnm,bnp->nmp", scaled, z)
+
+    def _local_node_major(self, xb: Tensor, qdb: Tensor, ub: Tensor, winner: Tensor, h: Tensor) -> tuple[Tensor, ...]:
+        """``_local_reference`` with ``(N, p, b)`` regressors and ``(N, m, b)`` errors."""
+        z = self._regressor_nodes(xb, qdb)  # (N, p, b)
+        count, b, m = z.shape[0], z.shape[2], self.m
+        err = torch.bmm(self.theta, z, out=self._scratch("err", count, m, b, like=z))
+        err = torch.sub(ub.T.contiguous(), err, out=err)  # (N, m, b)
+        sq = err[winner, :, torch.arange(b, device=winner.device)].pow(2).sum()  # (b, m), as the reference's gather
+        weighted = torch.mul(h.T[:, None, :], err, out=self._scratch("weighted", count, m, b, like=z))
+        scaled = self._scratch("scaled", count, b, m, like=z)  # (N, b, m)
+        torch.div(weighted, self._sq_norm(z)[:, None, :], out=scaled.transpose(1, 2))
+        return sq, torch.bmm(z, scaled).transpose(1, 2)
+
+    def _regressor_nodes(self, x: Tensor, qdot: Tensor) -> Tensor:
+        """``_regressor(x, qdot)`` laid out ``(N, p, b)``: ``z[r, :, b] = [1, (x_b − w_r)/ρ, q̇_b/qdot_scale]``."""
+        w = self.prototypes
+        count, b = w.shape[0], x.shape[0]
+        z = self._scratch("z", count, self.p_dim, b, like=x)
+        z[:, 0].fill_(1.0)
+        rel = z[:, 1 : 1 + self.dim]
+        torch.sub(x.T.contiguous()[None], w[:, :, None], out=rel)
+        rel.div_(self.rho)
+        if self.input == "affine":
+            z[:, 1 + self.dim :] = (qdot / self.qdot_scale).T[None]
+        return z
+
+    def _sq_norm(self, z: Tensor) -> Tensor:
+        """``‖z_rb‖²`` of ``(N, p, b)`` regressors: ``(N, b)``, the values of the reference's
+        ``z.pow(2).sum(-1)`` over ``(b, N, p)``; for p = 5 that reduction adds
+        ``((((z₀² + z₄²) + z₁²) + z₂²) + z₃²`` (z₀ = 1), which is summed here that way."""
+        if z.shape[1] != 5:
+            return z.permute(2, 0, 1).contiguous().pow(2).sum(-1).T
+        shape = (z.shape[0], z.shape[2])
+        out = torch.mul(z[:, 4], z[:, 4], out=self._scratch("norm", *shape, like=z))
+        out += 1.0
+        term = self._scratch("norm_term", *shape, like=z)
+        for k in (1, 2, 3):
+            out += torch.mul(z[:, k], z[:, k], out=term)
+        return out
 
     def coverage(self, q: Tensor) -> Tensor:
         """``max_r v_r exp(−‖q̂ − w_r‖²/2ρ²)`` over the q-part of the prototypes (q̂ unclamped),
