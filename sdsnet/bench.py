@@ -3,7 +3,7 @@ loop, the compile time, and the online-learning throughput of every network, in 
 
     python scripts/bench.py [--n 1 1024 16384 65536] [--dtype float64 float32] [--impl eager compiled]
                             [--seconds 100] [--repeats 3] [--device cpu] [--out bench.json]
-                            [--learning rbf cmac llm mlp pda] [--learning-batch 64 1024] [--no-compile-time]
+                            [--learning rbf cmac llm mlp pda lwpr] [--learning-batch 64 1024] [--no-compile-time]
                             [--vector-env 1 1024 16384]
 
 Workload (SPEC §6): the Fig. 3 bioreactor closed loop — SDS (Λ = 1) with the mismatched analytic
@@ -13,8 +13,10 @@ same controller. ``compiled`` is ``sim.compile=true`` (one ``torch.compile``-d k
 interval, its compile paid in a warm-up before the timing); ``compile_s`` is the wall time of a
 fresh process's first compiled rollout (N = 1024) with an empty Inductor cache (``cold``) and again
 with the cache it left (``warm``). Learning: pairs learnt per second by the online loop of the main
-job (SDS-controlled, simulation included; ``sdsnet.learnbench``). Vector env (extra ``rl``): steps/s
-of ``gymnasium.make_vec("sdsnet/Bioreactor-v0", num_envs=N, vectorization_mode="vector_entry_point")``
+job (SDS-controlled, simulation included; ``sdsnet.learnbench``), eager and compiled as ``--impl``
+says (compiled: the simulation half of each interval and, where the network allows, its update).
+Vector env (extra ``rl``): steps/s of
+``gymnasium.make_vec("sdsnet/Bioreactor-v0", num_envs=N, vectorization_mode="vector_entry_point")``
 (one batched plant) against ``gymnasium.vector.SyncVectorEnv`` of N single ``PlantEnv`` s, one step =
 one control interval of one environment, a constant action; each timed over at least
 ``VECTOR_MIN_S`` seconds (``SyncVectorEnv`` above N = 1024: one repeat). Medians of ``--repeats``
@@ -39,6 +41,7 @@ import numpy as np
 import torch
 
 from sdsnet.control import ProportionalField, SDSController
+from sdsnet.learnbench import NETWORKS
 from sdsnet.models import AnalyticInverse
 from sdsnet.plants import Bioreactor
 from sdsnet.sim import Protocol, rollout
@@ -49,7 +52,6 @@ Q0 = (0.0737, 0.8760)
 SETPOINTS = ((0.1287, 0.8688), (0.1737, 0.7978))
 DT, CONTROL_DT, FIELD_GAIN, GAIN = 0.01, 0.5, 0.3, 1.0
 IMPLS = ("eager", "compiled")
-NETWORKS = ("rbf", "cmac", "llm", "mlp", "pda")
 VECTOR_MIN_S = 1.0  # each vector-env timing runs whole steps for at least this long
 U_HOLD = (0.8, 0.0)  # the constant action of the vector-env timing (keeps the bioreactor in its domain)
 
@@ -112,15 +114,17 @@ def compile_time(device: str, dtype: str, n: int = 1024) -> dict[str, float]:
     return times
 
 
-def measure_learning(networks: list[str], batches: list[int], device: str) -> list[dict]:
-    """Pairs learnt per second per network and batch (``sdsnet.learnbench``)."""
+def measure_learning(networks: list[str], batches: list[int], device: str, impls: list[str]) -> list[dict]:
+    """Pairs learnt per second per network, batch and implementation (``sdsnet.learnbench``)."""
     from sdsnet.learnbench import learning_throughput
 
     rows = []
     for network in networks:
         for batch in batches:
-            row = learning_throughput(network, batch, device=device)
-            rows.append({"network": network, "batch": batch, "pairs_per_s": float(row["pairs_per_s"])})
+            for impl in impls:
+                row = learning_throughput(network, batch, device=device, compile=impl == "compiled")
+                rows.append({"network": network, "batch": batch, "impl": impl, "pairs_per_s": float(row["pairs_per_s"]),
+                             "active_fraction": float(row["active_fraction"])})  # fmt: skip
     return rows
 
 
@@ -225,7 +229,7 @@ def main() -> None:
                      "env_steps_per_s": rate, "ratio": rate / baseline}
                 )  # fmt: skip
     compile_s = {} if args.no_compile_time or "compiled" not in args.impl else compile_time(args.device, args.dtype[0])
-    learning = measure_learning(args.learning, args.learning_batch, args.device) if args.learning else []
+    learning = measure_learning(args.learning, args.learning_batch, args.device, args.impl) if args.learning else []
     vector = measure_vector_env(args.vector_env, args.repeats, args.device) if args.vector_env else []
 
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, episode = {env_steps} env-steps")
@@ -238,7 +242,7 @@ def main() -> None:
         cold, warm = compile_s["cold"], compile_s["warm"]
         print(f"compile (a fresh process's first compiled rollout): cold {cold:.1f} s, warm {warm:.1f} s")
     for r in learning:
-        print(f"learning {r['network']:<6} batch {r['batch']:>5}: {r['pairs_per_s']:.3g} pairs/s")
+        print(f"learning {r['network']:<6} batch {r['batch']:>5} {r['impl']:<8}: {r['pairs_per_s']:.3g} pairs/s")
     for r in vector:
         print(
             f"vector env N={r['n']:>6}: native {r['native_steps_per_s']:.3g} steps/s, SyncVectorEnv "

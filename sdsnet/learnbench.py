@@ -1,7 +1,7 @@
 """Benchmark: pairs learnt per second by the online loop (SPEC §2.6), SDS-controlled, simulation included.
 
-    python -m sdsnet.learnbench [--networks rbf cmac llm mlp pda] [--batch 64 1024] [--seconds 5] [--device cpu]
-                                [--threads N] [--compile auto|true|false] [--out learning.json]
+    python -m sdsnet.learnbench [--networks rbf cmac llm mlp pda lwpr] [--batch 64 1024] [--seconds 5]
+                                [--impl eager compiled] [--device cpu] [--threads N] [--out learning.json]
 
 Workload: the main job's setting (``experiment=learn_bioreactor network=<name>``, composed from the
 shipped configs, so it is the real loop: measure → SDS control → step the plant → learn), with
@@ -11,7 +11,10 @@ pairs the network was given (``OnlineLearner.control_steps``: those of the plant
 over the loop's own time (``OnlineLearner.wall_s``: the per-episode probe and logging are left
 out); ``active_fraction`` is the share of the batch's rows that were such pairs (a plant that left
 the domain is frozen and still costs its row, so ``pairs_per_s / active_fraction`` is the rate of
-rows the loop handles).
+rows the loop handles). ``impl``: ``eager`` is ``sim.compile=false``; ``compiled`` is
+``sim.compile=true`` — the simulation half of each interval (SDS's act and the plant's substeps) is
+one compiled kernel and, for a network with ``compilable_update`` (RBF, CMAC, LLM), its guarded
+update is compiled too; the compile is paid in the warm-up.
 """
 
 from __future__ import annotations
@@ -21,7 +24,8 @@ import json
 
 import torch
 
-NETWORKS = ("rbf", "cmac", "llm", "mlp", "pda")
+NETWORKS = ("rbf", "cmac", "llm", "mlp", "pda", "lwpr")
+IMPLS = ("eager", "compiled")
 
 
 def learning_throughput(
@@ -33,7 +37,7 @@ def learning_throughput(
     compile: bool | str = "auto",
 ) -> dict:
     """Pairs per second the online loop learns with ``network`` (a ``conf/network`` name) on ``batch``
-    bioreactors under SDS control, simulation included: ``{"network", "batch", "pairs_per_s",
+    bioreactors under SDS control, simulation included: ``{"network", "batch", "impl", "pairs_per_s",
     "active_fraction"}``.
     ``compile`` is ``sim.compile`` (the simulation half of each interval compiled, paid in the warm-up)."""
     from sdsnet.run.config import compose_config
@@ -66,7 +70,8 @@ def learning_throughput(
         episodes += 1
     pairs, wall = learner.control_steps - pairs0, learner.wall_s - wall0
     active = pairs / (episodes * learner.steps * batch)
-    return {"network": network, "batch": batch, "pairs_per_s": pairs / wall, "active_fraction": active}
+    impl = "compiled" if learner.compiled else "eager"
+    return {"network": network, "batch": batch, "impl": impl, "pairs_per_s": pairs / wall, "active_fraction": active}
 
 
 def main() -> None:
@@ -77,20 +82,21 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--dtype", default="float64", choices=["float64", "float32"])
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
-    parser.add_argument("--compile", default="auto", choices=["auto", "true", "false"], help="sim.compile")
+    parser.add_argument("--impl", nargs="+", default=list(IMPLS), choices=IMPLS, help="eager and/or compiled")
     parser.add_argument("--out", default=None, help="also write the results as JSON here")
     args = parser.parse_args()
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     results = []
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {args.device}, {args.dtype}")
+    dtype = getattr(torch, args.dtype)
     for name in args.networks:
         for batch in args.batch:
-            dtype = getattr(torch, args.dtype)
-            r = learning_throughput(name, batch, args.seconds, args.device, dtype, compile=args.compile)
-            results.append(r)
-            share = f"{r['active_fraction']:.0%} of the rows"
-            print(f"{name:<5} batch {batch:>6}: {r['pairs_per_s']:.3g} pairs/s ({share})", flush=True)
+            for impl in args.impl:
+                r = learning_throughput(name, batch, args.seconds, args.device, dtype, compile=impl == "compiled")
+                results.append(r)
+                share = f"{r['active_fraction']:.0%} of the rows"
+                print(f"{name:<5} batch {batch:>6} {impl:<8}: {r['pairs_per_s']:.3g} pairs/s ({share})", flush=True)
     if args.out:
         with open(args.out, "w") as f:
             json.dump({"learning": results}, f, indent=2)

@@ -195,3 +195,52 @@ def test_online_learning_compiled_equals_eager(tmp_path):
         a = torch.tensor(run["phase_end_error_pct"], dtype=torch.float64)
         b = torch.tensor(fast["runs"][name]["phase_end_error_pct"], dtype=torch.float64)
         torch.testing.assert_close(b, a, rtol=0, atol=1e-6)
+
+
+def _learner(network: str, choice: str):  # noqa: ANN202
+    from sdsnet.run.online import Learn
+
+    overrides = [
+        "experiment=learn_bioreactor", f"network={network}", "experiment.train.batch=32",
+        "experiment.train.episode_s=10", "experiment.train.progress=false", f"sim.compile={choice}",
+    ]  # fmt: skip
+    return Learn(compose_cfg(overrides)).learner
+
+
+@pytest.mark.slow  # two compiles per network (10-30 s each with a cold Inductor cache)
+@pytest.mark.parametrize("network", ["rbf", "cmac"])
+def test_compiled_learning_step_equals_eager(network):
+    """Under sim.compile=true the network's guarded update runs compiled too (``compilable_update``):
+    the same pairs and the same learnt network as eager, to rounding (CMAC: bit for bit; the RBF's
+    features are summed in another order inside the fused kernel)."""
+    runs = {}
+    for choice in ("false", "true"):
+        learner = _learner(network, choice)
+        assert learner.compiled == (choice == "true") and learner.network.compilable_update
+        rows = [learner.run_episode() for _ in range(learner.s.babble_episodes + 2)]
+        runs[choice] = (learner, rows)
+    (eager, eager_rows), (fast, fast_rows) = runs["false"], runs["true"]
+    assert fast.control_steps == eager.control_steps
+    for key, value in eager.network.state_dict().items():
+        if value.is_floating_point():
+            torch.testing.assert_close(fast.network.state_dict()[key], value, rtol=1e-9, atol=1e-12, msg=key)
+        else:
+            assert torch.equal(fast.network.state_dict()[key], value), key
+    for a, b in zip(eager_rows, fast_rows):
+        assert a.keys() == b.keys()
+        for key in a:
+            assert b[key] == pytest.approx(a[key], rel=1e-7, abs=1e-12), key
+
+
+def test_compilable_update_needs_learn_with_a_mask():
+    """A network that may compile its update learns with ``mask`` (the compiled guard does not check)."""
+    import inspect
+
+    import sdsnet.models as models
+    from sdsnet.models.base import LearnedInverse
+
+    found = [c for c in vars(models).values() if isinstance(c, type) and issubclass(c, LearnedInverse)]
+    assert {"RBFInverse", "CMACInverse"} <= {c.__name__ for c in found if c.compilable_update}
+    for cls in found:
+        if cls.compilable_update:
+            assert "mask" in inspect.signature(cls.learn).parameters, cls.__name__

@@ -18,8 +18,8 @@ def test_every_benchmarked_network_is_a_shipped_option():
 
 def test_throughput_of_the_online_loop():
     out = learning_throughput("cmac", 4, seconds=0.05)
-    assert set(out) == {"network", "batch", "pairs_per_s", "active_fraction"}
-    assert out["network"] == "cmac" and out["batch"] == 4
+    assert set(out) == {"network", "batch", "impl", "pairs_per_s", "active_fraction"}
+    assert out["network"] == "cmac" and out["batch"] == 4 and out["impl"] == "eager"
     assert math.isfinite(out["pairs_per_s"]) and out["pairs_per_s"] > 0
     assert 0.0 < out["active_fraction"] <= 1.0
 

@@ -108,10 +108,10 @@ class Journal:
     ``keep(tensor, rows)`` records the tensor (or only ``rows`` of dim 0) before it changes in place;
     ``finite()`` says whether every recorded floating-point tensor is still finite there (0-dim bool);
     ``settle(kept)`` puts the recorded values back unless ``kept``, in reverse order (the oldest record
-    wins), then runs the ``undos``. On a GPU that is ``torch.where`` on every record (no host read);
-    on the CPU, where reading a tensor costs nothing, ``kept`` is read and only a rejected step is
-    put back. ``condition`` (0-dim bool or ``None``) is an extra requirement for the changes to stand
-    (see ``LearnedInverse.journal_keep_if``).
+    wins), then runs the ``undos``. On a GPU (and inside a compiled step) that is ``torch.where`` on
+    every record (no host read); on the CPU, where reading a tensor costs nothing, ``kept`` is read
+    and only a rejected step is put back. ``condition`` (0-dim bool or ``None``) is an extra
+    requirement for the changes to stand (see ``LearnedInverse.journal_keep_if``).
     """
 
     read_back_on_cpu = True  # False: torch.where on the CPU too (as on a GPU; for tests)
@@ -141,8 +141,9 @@ class Journal:
         return torch.stack([torch.isfinite(v).all().to(device) for v in values]).all()
 
     def settle(self, kept: Tensor) -> None:
-        on_cpu = (
+        on_cpu = (  # compiled (sdsnet.sim.compiled): torch.where as on a GPU, no host read inside the graph
             self.read_back_on_cpu
+            and not torch.compiler.is_compiling()
             and kept.device.type == "cpu"
             and all(t.device.type == "cpu" for t, _, _ in self.records)
         )
@@ -194,11 +195,17 @@ class LearnedInverse(InverseModel):
     it held) and counted in ``self.rejected``; the decision is a tensor, so nothing is read back to
     the host (the cost is that of the rows the step touched, not of the model). ``update`` is the
     same with the statistics as Python floats (one host read).
+    ``compilable_update``: whether ``update_tensors`` may run as a ``torch.compile``-d function (the
+    online loop does so under ``sim.compile``): a model whose tensors keep their shapes while it
+    learns (and whose ``learn`` takes ``mask``) sets it true; growing models (their buffers change
+    size, so every step would recompile) leave it false and learn eagerly.
     All state lives in parameters and buffers (tensors only: no ``get_extra_state`` dicts, so that
     ``torch.load(weights_only=True)`` works); a model whose buffers change size (growing networks)
     overrides ``_load_from_state_dict`` to resize them before loading. The generator's current
     state is written with every ``state_dict``.
     """
+
+    compilable_update: bool = False
 
     def __init__(
         self,
@@ -281,7 +288,7 @@ class LearnedInverse(InverseModel):
         """
         finite = torch.isfinite(q).all(-1) & torch.isfinite(qdot).all(-1) & torch.isfinite(u).all(-1)
         valid = finite if mask is None else finite & mask.to(device=finite.device, dtype=torch.bool)
-        if not _takes_mask(type(self)):
+        if not torch.compiler.is_compiling() and not _takes_mask(type(self)):  # compiled: compilable_update
             return self._update_whole(q, qdot, u, valid, mask is None or bool(mask.any()))
         zero = torch.zeros((), dtype=q.dtype, device=q.device)
         col = valid.unsqueeze(-1)

@@ -36,6 +36,8 @@ class CMACInverse(LearnedInverse):
     ``coverage(q)``: the fraction of the C tiles containing ``q`` (q-dimensions only) that have seen data.
     """
 
+    compilable_update = True  # fixed-size tensors: update_tensors compiles (sim.compile)
+
     def __init__(
         self,
         n: int,

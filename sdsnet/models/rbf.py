@@ -42,6 +42,8 @@ class RBFInverse(LearnedInverse):
     in (0, 1]); ``ridge`` (> 0); ``local``.
     """
 
+    compilable_update = True  # fixed-size tensors: update_tensors compiles (sim.compile)
+
     def __init__(
         self,
         n: int,
@@ -164,6 +166,7 @@ class RBFInverse(LearnedInverse):
         self.initialised.fill_(True)
         self._initialised = True
 
+    @torch.compiler.disable  # compiled update (sim.compile): runs eagerly between two graphs
     def _solve(self) -> None:
         """``W = (gram + ridge I)⁻¹ moment``; raises the ridge tenfold (up to 8 times) if Cholesky fails.
 

@@ -5,6 +5,7 @@ control → step the plant → learn). ``sdsnet.run.online.Learn`` runs it as an
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -234,6 +235,9 @@ class OnlineLearner:
             held = held[(torch.arange(self.steps) // s.babble_hold_steps) * s.babble_hold_steps]
         controller.reset(q)
         fast, layout = (compiled(learning_interval), columns) if self.compiled else (learning_interval, None)
+        update = network.update_tensors
+        if self.compiled and network.compilable_update:  # the network's guarded step, compiled too
+            update = functools.partial(compiled(type(network).update_tensors), network)
         if self.compiled:  # every (B, k) tensor the kernel reads, column-major (see sdsnet.sim.rollout.columns)
             q, q_star = columns(q), columns(q_star)
             noise = noise.transpose(1, 2).contiguous().transpose(1, 2)
@@ -257,7 +261,9 @@ class OnlineLearner:
                 if self.compiled:  # the pair as the network's update expects it: row-major
                     at, response, u = at.contiguous(), response.contiguous(), u.contiguous()
             # the pair: (state, response) -> the effective action u = p(q, v) + w, for the elements still running
-            stats.add(network.update_tensors(at, response, u, mask=ok), learnt=ok.any())
+            with compile_context() if self.compiled else contextlib.nullcontext():
+                learnt_stats = update(at, response, u, mask=ok)
+            stats.add(learnt_stats, learnt=ok.any())
             pairs += ok.sum()
             with torch.no_grad():
                 q = torch.where(ok.unsqueeze(-1), q_next, q)

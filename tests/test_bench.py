@@ -1,0 +1,33 @@
+"""``scripts/bench.py`` writes the issue's JSON: every rate finite and positive, every ratio against the
+numpy loop of the same run. No speed threshold (the machines are shared)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+
+def test_bench_json_has_every_section(tmp_path):
+    out = tmp_path / "bench.json"
+    cmd = [
+        sys.executable, "-m", "sdsnet.bench", "--n", "1", "3", "--dtype", "float64", "--impl", "eager",
+        "--seconds", "1", "--repeats", "1", "--learning", "cmac", "--learning-batch", "4", "--vector-env",
+        "--out", str(out),
+    ]  # fmt: skip
+    subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=300)
+    data = json.loads(out.read_text())
+    assert set(data) >= {"baseline_env_steps_per_s", "results", "learning", "compile_s"}
+    base = data["baseline_env_steps_per_s"]
+    assert math.isfinite(base) and base > 0
+    assert [(r["n"], r["dtype"], r["device"], r["impl"]) for r in data["results"]] == [
+        (1, "float64", "cpu", "eager"),
+        (3, "float64", "cpu", "eager"),
+    ]
+    for r in data["results"]:
+        assert r["env_steps_per_s"] > 0 and r["ratio"] == r["env_steps_per_s"] / base
+    (row,) = data["learning"]
+    assert (row["network"], row["batch"], row["impl"]) == ("cmac", 4, "eager")
+    assert math.isfinite(row["pairs_per_s"]) and row["pairs_per_s"] > 0
+    assert data["compile_s"] == {}  # no compiled rollout asked: no compile probe
