@@ -174,7 +174,10 @@ class PDAMap(PlanningMixin, LearnedInverse):
 
     def winner(self, q: Tensor) -> Tensor:
         """Index of the nearest node (the GDL winner) for ``q: (B, n)``: ``(B,)`` long."""
-        return self._sqdist(self._x(q)).argmin(dim=-1)
+        x = self._x(q)
+        if native.nearest_available(x, self.prototypes):  # the same argmin, without the (B, N) distances
+            return native.nearest(x, self.prototypes, 1, distances=False)[2][:, 0]
+        return self._sqdist(x).argmin(dim=-1)
 
     def set_graph(self, nodes_q: Tensor, adjacency: Tensor) -> None:
         """Replace the GDL by given nodes ``(N, n)`` (``q`` units) and a symmetric ``(N, N)`` bool adjacency.
@@ -435,7 +438,11 @@ class PDAMap(PlanningMixin, LearnedInverse):
             kept = cache[2] if rows is None else torch.where(rows.unsqueeze(-1), cache[2], 0.0)
             if torch.equal(kept, q):  # a host read: free on the CPU
                 return cache[3]
-        blend = readout.smooth_blend(theta, self._sqdist(x), self.adjacency, self._width())
+        if native.nearest_available(x, self.prototypes):  # distances and the three nearest in one pass
+            d2, values, indices = native.nearest(x, self.prototypes, min(3, self.num_nodes))
+            blend = readout.smooth_blend(theta, d2, self.adjacency, self._width(), near=(values, indices))
+        else:
+            blend = readout.smooth_blend(theta, self._sqdist(x), self.adjacency, self._width())
         self._blend = (made_of, versions, q.detach().clone(), blend) if caching and not blend.requires_grad else None
         return blend
 

@@ -164,6 +164,62 @@ int64_t sdsnet_connect_winners(uint8_t *adj, int64_t *age, const int64_t *a, con
     }
     return count;
 }
+
+/* squared distances of x (B, n) to w (N, n), the coordinates summed one after another (into d2 (B, N)
+   unless it is NULL), and per row the k nearest nodes in order as k argmin passes would give them
+   (the smallest value, NaN first, ties by index; a picked node counts as +inf for the later passes):
+   values and indices (B, k). */
+void sdsnet_nearest(const double *x, const double *w, int64_t B, int64_t N, int64_t n, int64_t k,
+                    double *d2, double *values, int64_t *indices, double *row) {
+    for (int64_t b = 0; b < B; b++) {
+        const double *xb = x + b * n;
+        double *out = d2 ? d2 + b * N : row;
+        int finite = 1;
+        for (int64_t i = 0; i < N; i++) {
+            double s = 0.0;
+            for (int64_t c = 0; c < n; c++) {
+                double t = xb[c] - w[i * n + c];
+                double t2 = t * t;
+                s = c == 0 ? t2 : s + t2;
+            }
+            out[i] = s;
+            finite &= s <= 1.7976931348623157e308; /* false for NaN and +inf */
+        }
+        int64_t *ib = indices + b * k;
+        double *vb = values + b * k;
+        if (finite && k <= 3) { /* one pass, the k smallest so far in order (strict <: ties by index) */
+            double v0 = 1.0 / 0.0, v1 = v0, v2 = v0;
+            int64_t i0 = -1, i1 = -1, i2 = -1;
+            for (int64_t i = 0; i < N; i++) {
+                double v = out[i];
+                if (v < v2) {
+                    if (v < v1) {
+                        v2 = v1; i2 = i1;
+                        if (v < v0) { v1 = v0; i1 = i0; v0 = v; i0 = i; }
+                        else { v1 = v; i1 = i; }
+                    } else { v2 = v; i2 = i; }
+                }
+            }
+            int64_t found[3] = {i0, i1, i2};
+            for (int64_t r = 0; r < k; r++) { ib[r] = found[r]; vb[r] = out[found[r]]; }
+            continue;
+        }
+        for (int64_t r = 0; r < k; r++) { /* k argmin passes */
+            int64_t pick = -1;
+            double best = 0.0;
+            for (int64_t i = 0; i < N; i++) {
+                double v = out[i];
+                for (int64_t p = 0; p < r; p++)
+                    if (ib[p] == i) v = 1.0 / 0.0;
+                if (pick < 0) { pick = i; best = v; continue; }
+                if (best != best) break; /* a NaN: the first one wins */
+                if (v != v || v < best) { pick = i; best = v; }
+            }
+            ib[r] = pick;
+            vb[r] = out[pick];
+        }
+    }
+}
 """
 
 
@@ -198,6 +254,9 @@ def library() -> ctypes.CDLL | None:
         fn = lib.sdsnet_neural_gas
         fn.restype = None
         fn.argtypes = [ctypes.c_void_p] * 3 + [ctypes.c_int64] * 3 + [ctypes.c_void_p] * 9
+        fn = lib.sdsnet_nearest
+        fn.restype = None
+        fn.argtypes = [ctypes.c_void_p] * 2 + [ctypes.c_int64] * 4 + [ctypes.c_void_p] * 4
         fn = lib.sdsnet_connect_winners
         fn.restype = ctypes.c_int64
         fn.argtypes = [ctypes.c_void_p] * 6 + [ctypes.c_int64] * 2 + [ctypes.c_void_p] * 6
@@ -289,3 +348,25 @@ def connect_winners(
     found = lib.sdsnet_connect_winners(*ptr, big_n, count, *work, ctypes.byref(n_touched))
     k = n_touched.value
     return dead[:found], (touched[:k], old_adj[:k], old_age[:k])
+
+
+def nearest_available(x: Tensor, w: Tensor) -> bool:
+    """Whether ``nearest`` can run for states ``x: (B, n)`` and prototypes ``w: (N, n)``."""
+    return available(w, x) and not x.requires_grad
+
+
+def nearest(x: Tensor, w: Tensor, k: int, distances: bool = True) -> tuple[Tensor | None, Tensor, Tensor]:
+    """``base.squared_distances(x, w)`` ``(B, N)`` (``None`` unless ``distances``) and each row's ``k`` nearest
+    nodes, as ``k`` passes of ``argmin`` find them (ties by index; a node found counts as +inf for the later
+    passes): their squared distances and indices, ``(B, k)`` each. The same numbers; needs ``nearest_available``."""
+    lib = library()
+    assert lib is not None
+    x, w = x.contiguous(), w.contiguous()
+    (batch, n), big_n = x.shape, w.shape[0]
+    d2 = torch.empty(batch, big_n, dtype=torch.float64) if distances else None
+    values = torch.empty(batch, k, dtype=torch.float64)
+    indices = torch.empty(batch, k, dtype=torch.long)
+    row = torch.empty(big_n, dtype=torch.float64)
+    out = [None if t is None else ctypes.c_void_p(t.data_ptr()) for t in (d2, values, indices, row)]
+    lib.sdsnet_nearest(ctypes.c_void_p(x.data_ptr()), ctypes.c_void_p(w.data_ptr()), batch, big_n, n, k, *out)
+    return d2, values, indices

@@ -132,11 +132,15 @@ def smooth(theta: Tensor, d2: Tensor, adjacency: Tensor, width: float, z: Tensor
     return apply(smooth_blend(theta, d2, adjacency, width), z)
 
 
-def smooth_blend(theta: Tensor, d2: Tensor, adjacency: Tensor, width: float) -> Tensor:
-    """``Σ_j α_j(q) Θ_j``: ``(B, m, d)``, the blended local inverse of ``smooth`` (``d2`` is left as it was)."""
+def smooth_blend(
+    theta: Tensor, d2: Tensor, adjacency: Tensor, width: float, near: tuple[Tensor, Tensor] | None = None
+) -> Tensor:
+    """``Σ_j α_j(q) Θ_j``: ``(B, m, d)``, the blended local inverse of ``smooth`` (``d2`` is left as it was);
+    ``near``: the values and indices of the ``min(3, N)`` smallest entries of each row of ``d2``, in order,
+    if the caller has them (``(B, k)`` each, as ``_nearest_k`` gives them)."""
     big_n = d2.shape[-1]
     k = min(3, big_n)
-    values, indices = _nearest_k(d2, k)
+    values, indices = _nearest_k(d2, k) if near is None else near
     # y = exp(−(d² − d²_min)/2σ²), 1 at the winner; dividing by −2σ² is negating and dividing by 2σ²
     y = (d2 - values[:, :1]).div_(-(2.0 * width**2)).exp_()  # (B, N)
     y_near = y.gather(1, indices)  # (B, k)
