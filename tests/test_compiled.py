@@ -143,6 +143,12 @@ def test_auto_policy_and_clear_errors():
     assert not use_compiled("auto", controller, 4, 200, 50)
     assert use_compiled("auto", controller, 1_000_000, 200, 50)
     assert use_compiled(True, controller, 1, 1, 1) and not use_compiled(False, controller, 10**6, 10**4, 50)
+    # online learning: the main job (64 plants x 12 episodes x 100 steps) stays eager, 1024 plants x 100
+    # episodes compile (the network's update costs more than the simulation there)
+    assert not use_compiled("auto", controller, 64, 1200, 50, learning=True)
+    assert not use_compiled("auto", controller, 1024, 10_000, 50) and use_compiled(
+        "auto", controller, 1024, 10_000, 50, learning=True
+    )
     # a controller that draws noise inside act runs eagerly under auto and is refused under true
     _, noisy, protocol = _fig3_loop(2, NoisySDS, input_noise=0.001)
     assert not use_compiled("auto", noisy, 1_000_000, 200, 50)

@@ -198,7 +198,9 @@ class OnlineLearner:
         # sim.compile: the simulation half of each control interval as one compiled kernel (auto: where
         # the run is long enough to pay for the compile; the main job stays eager)
         intervals = s.episodes * self.steps
-        self.compiled = use_compiled(cfg.sim.get("compile", "auto"), self.controller, s.batch, intervals, self.n_sub)
+        self.compiled = use_compiled(
+            cfg.sim.get("compile", "auto"), self.controller, s.batch, intervals, self.n_sub, learning=True
+        )
 
     def state(self) -> dict:
         """Counters, generator state and learning curves (tensors and primitives only)."""

@@ -9,8 +9,9 @@ graph cache (on by default, ``TORCHINDUCTOR_CACHE_DIR``) makes a second process 
 ``auto`` compiles only where the work pays for the compile: when the eager rollout is predicted to
 take at least ``AUTO_MIN_EAGER_S`` seconds (a model with two constants measured with
 ``scripts/bench.py`` on the 2-core development machine: the per-interval dispatch cost at N = 1 and
-the eager env-step rate at large N). The main job's rollouts (a few hundred intervals of a few
-episodes) stay eager; a robustness sweep over 10⁶ plants compiles.
+the eager env-step rate at large N; for online learning a third, the update's cost per batch row).
+The main job (64 plants, 1200 control intervals of learning) stays eager; a robustness sweep over
+10⁶ plants, or learning with 1024 plants over 100 episodes, compiles.
 """
 
 from __future__ import annotations
@@ -25,6 +26,9 @@ COMPILE_CHOICES = ("auto", True, False)
 EAGER_INTERVAL_S = 1.5e-3  # one control interval at N = 1: per-op dispatch of ~50 substeps
 EAGER_ENV_STEPS_PER_S = 1.1e8  # N = 16384: the memory-bound eager rate
 AUTO_MIN_EAGER_S = 20.0  # compile when eager would take longer than a compile (~15-25 s cold, less warm)
+# online learning: the network's update and the loop's bookkeeping per batch row and control interval
+# (learnbench, eager, batch 1024: 6-20 ms a step for RBF, CMAC, LLM, the simulation excluded)
+EAGER_LEARN_ROW_S = 1.0e-5
 
 # the generated wrapper's per-call checks of every input's sizes and alignment are most of a call's
 # cost at N = 1 (~1 µs per input, 20+ inputs); dynamo's guards already pin shapes and dtypes
@@ -41,12 +45,16 @@ def check_compile(value: object) -> bool | str:
     raise ValueError(f"sim.compile={value!r} is not known; allowed: auto, true, false")
 
 
-def predicted_eager_s(batch: int, intervals: int, substeps: int) -> float:
-    """Seconds the eager rollout of ``batch`` episodes over ``intervals`` control intervals should take."""
-    return intervals * EAGER_INTERVAL_S + batch * intervals * substeps / EAGER_ENV_STEPS_PER_S
+def predicted_eager_s(batch: int, intervals: int, substeps: int, learning: bool = False) -> float:
+    """Seconds the eager rollout of ``batch`` episodes over ``intervals`` control intervals should take
+    (``learning``: the online loop, a network's update after every interval)."""
+    per_row = substeps / EAGER_ENV_STEPS_PER_S + (EAGER_LEARN_ROW_S if learning else 0.0)
+    return intervals * EAGER_INTERVAL_S + batch * intervals * per_row
 
 
-def use_compiled(choice: bool | str, controller: object, batch: int, intervals: int, substeps: int) -> bool:
+def use_compiled(
+    choice: bool | str, controller: object, batch: int, intervals: int, substeps: int, learning: bool = False
+) -> bool:
     """Whether a rollout compiles its interval; ``ValueError`` if ``true`` is asked of a controller that cannot be.
 
     A controller with ``compilable = False`` (one that learns or draws random numbers inside ``act``)
@@ -60,7 +68,7 @@ def use_compiled(choice: bool | str, controller: object, batch: int, intervals: 
             "numbers inside act); use sim.compile=auto or false"
         )
     if choice == "auto":
-        return compilable and predicted_eager_s(batch, intervals, substeps) >= AUTO_MIN_EAGER_S
+        return compilable and predicted_eager_s(batch, intervals, substeps, learning) >= AUTO_MIN_EAGER_S
     return bool(choice)
 
 
