@@ -13,7 +13,7 @@ import torch
 
 from sdsnet.models import base
 from sdsnet.models.base import LearnedInverse
-from sdsnet.models.pda import PDAMap, gdl, graph
+from sdsnet.models.pda import PDAMap, gdl, graph, native
 from sdsnet.plants.rotation2d import Rotation2D
 from sdsnet.run import evaluate, prepare, train
 from sdsnet.run.checkpoint import read_checkpoint
@@ -780,3 +780,127 @@ def test_pda_obstacles_no_checkpoint_when_disabled(tmp_path):
     assert metrics["units"] == 20
     assert (tmp_path / "metrics.json").is_file() and not (tmp_path / "checkpoint.pt").exists()
     assert not list(tmp_path.glob("*.pt")) and not list(tmp_path.glob(".checkpoint*"))
+
+
+# ------------------------------------------------------------------ the native (C) kernels: the torch numbers
+needs_native = pytest.mark.skipif(native.library() is None, reason="no C compiler: the torch paths run")
+
+
+@needs_native
+@pytest.mark.parametrize("n", [1, 2, 3, 4])
+def test_native_neural_gas_is_the_torch_loop(monkeypatch, n):
+    """The C loop moves the prototypes and picks winners and runners-up bit for bit as the torch loop,
+    with ties (samples on a node, nodes on each other) and left-out samples."""
+    gen = torch.Generator().manual_seed(n)
+    for big_n, count, lam in [(2, 30, 1.0), (9, 200, 3.0), (40, 300, 10.0), (150, 64, 0.05)]:
+        w0 = torch.rand(big_n, n, generator=gen, dtype=F64)
+        w0[1] = w0[0]
+        x = torch.rand(count, n, generator=gen, dtype=F64) * 1.4 - 0.2
+        x[::7] = w0[0]
+        valid = torch.rand(count, generator=gen) > 0.1
+        eps = 0.5 * torch.rand(count, generator=gen, dtype=F64)
+        lam_k = torch.full((count,), lam, dtype=F64)
+        out = []
+        for enabled in (False, True):
+            monkeypatch.setattr(native, "ENABLED", enabled)
+            w = w0.clone()
+            out.append((w, *gdl.neural_gas(w, x, valid, eps, lam_k)))
+        for a, b in zip(*out):
+            assert torch.equal(a, b), (big_n, count)
+
+
+@needs_native
+def test_native_edges_are_connect_winners_batch():
+    """The C edges: the same adjacency and ages as ``connect_winners_batch``, the dead edges it reports,
+    and what it keeps aside undoes it."""
+    gen = torch.Generator().manual_seed(1)
+    for _ in range(100):
+        big_n, count = int(torch.randint(2, 30, (1,), generator=gen)), int(torch.randint(0, 150, (1,), generator=gen))
+        adj = torch.rand(big_n, big_n, generator=gen) < 0.2
+        adj = (adj | adj.T).fill_diagonal_(False)
+        age = torch.triu(torch.randint(0, 30, (big_n, big_n), generator=gen), 1)
+        age = age + age.T
+        winner = torch.randint(0, big_n, (count,), generator=gen)
+        runner_up = (winner + torch.randint(1, big_n, (count,), generator=gen)) % big_n
+        max_age = 1 + 20 * torch.rand(count, generator=gen, dtype=F64)
+        valid = torch.rand(count, generator=gen) > 0.1
+        a1, g1, a2, g2 = adj.clone(), age.clone(), adj.clone(), age.clone()
+        touched, alive = graph.connect_winners_batch(a1, g1, winner, runner_up, max_age, valid)
+        dead, (index, adj0, age0) = native.connect_winners(a2, g2, winner, runner_up, max_age, valid)
+        assert torch.equal(a1, a2) and torch.equal(g1, g2)
+        assert sorted(dead.tolist()) == sorted(touched[~alive].tolist())
+        a2.view(-1).index_copy_(0, index, adj0)
+        g2.view(-1).index_copy_(0, index, age0)
+        assert torch.equal(a2, adj) and torch.equal(g2, age)
+
+
+@needs_native
+def test_native_nearest_is_argmin():
+    """Distances and the k nearest nodes as ``squared_distances`` and k ``argmin`` passes give them, also
+    with ties and non-finite distances."""
+    from sdsnet.models.base import squared_distances
+    from sdsnet.models.pda import readout
+
+    gen = torch.Generator().manual_seed(2)
+    cases = [
+        (torch.rand(300, n, generator=gen, dtype=F64), torch.rand(big_n, n, generator=gen, dtype=F64))
+        for n, big_n in [(1, 2), (2, 150), (3, 7), (4, 20)]
+    ]
+    rows = [[3.0, math.nan, 1.0, math.nan], [2.0, 2.0, 1.0, 1.0], [math.inf, 1.0, math.inf], [math.inf] * 3]
+    cases += [(torch.zeros(1, 1, dtype=F64), torch.tensor(r, dtype=F64).sqrt().unsqueeze(-1)) for r in rows]
+    for x, w in cases:
+        ref = squared_distances(x, w)
+        for k in range(1, min(3, w.shape[0]) + 1):
+            values, indices = readout._nearest_k(ref, k)
+            d2, v, i = native.nearest(x, w, k)
+            assert torch.equal(d2.nan_to_num(-1.0), ref.nan_to_num(-1.0))
+            assert torch.equal(v.nan_to_num(-1.0), values.nan_to_num(-1.0)) and torch.equal(i, indices)
+
+
+def _learn_main_job_map(steps: int = 6) -> tuple[PDAMap, list[torch.Tensor]]:
+    """The main job's map (smooth read-out, correlation fit with the state) learning a few batches, read as
+    the online loop reads it (twice at each state, then the loss of the pairs learnt there)."""
+    net = PDAMap(
+        2,
+        2,
+        [0.0, 0.0],
+        [1.0, 1.0],
+        units=60,
+        anneal_steps=400,
+        fit="correlation",
+        local_q=True,
+        readout="smooth",
+        neighbour_weight=0.5,
+        seed=3,
+    )
+    gen = torch.Generator().manual_seed(4)
+    plant = Rotation2D()
+    reads = []
+    for _ in range(steps):
+        q = torch.rand(64, 2, generator=gen, dtype=F64)
+        u = 2 * torch.rand(64, 2, generator=gen, dtype=F64) - 1
+        mask = torch.rand(64, generator=gen) > 0.2
+        with torch.no_grad():
+            reads += [net(q, u), net(q, 2 * u)]
+        stats = net.update_tensors(q, plant.f(q, u), u, mask=mask)
+        reads.append(stats["loss"])
+    return net, reads
+
+
+def test_the_native_kernels_and_the_blend_change_no_number(monkeypatch):
+    """Learning and reading the map with the C kernels and the kept read-out blend gives the numbers of
+    the torch paths with the blend made afresh at every read."""
+    monkeypatch.setattr(native, "ENABLED", False)
+    monkeypatch.setattr(PDAMap, "_smooth_blend", _fresh_blend)
+    slow, slow_reads = _learn_main_job_map()
+    monkeypatch.undo()
+    fast, fast_reads = _learn_main_job_map()
+    for key, value in slow.state_dict().items():
+        assert torch.equal(fast.state_dict()[key], value), key
+    assert all(torch.equal(a, b) for a, b in zip(slow_reads, fast_reads))
+
+
+def _fresh_blend(self, q, x, theta, rows=None):  # noqa: ANN001, ANN202 - the blend as readout.smooth makes it
+    from sdsnet.models.pda import readout
+
+    return readout.smooth_blend(theta, self._sqdist(x), self.adjacency, self._width())

@@ -123,8 +123,10 @@ class PDAMap(PlanningMixin, LearnedInverse):
         if not isinstance(local_q, bool):
             raise ValueError(f"network.local_q={local_q!r} must be true or false")
         if local_q and fit != "correlation":
-            raise ValueError(f"network.local_q=true needs network.fit=correlation (got {fit!r}): a control "
-                             "connection's mean pair holds no state")
+            raise ValueError(
+                f"network.local_q=true needs network.fit=correlation (got {fit!r}): a control "
+                "connection's mean pair holds no state"
+            )
         self.local_q = local_q
 
         start = self.units if gdl == "neural_gas" else 2

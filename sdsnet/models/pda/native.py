@@ -246,7 +246,8 @@ def library() -> ctypes.CDLL | None:
                 with tempfile.TemporaryDirectory(dir=folder) as work:
                     src, out = Path(work) / "kernel.c", Path(work) / "kernel.so"
                     src.write_text(_SOURCE)
-                    subprocess.run([compiler, *flags, "-o", str(out), str(src)], check=True, capture_output=True, timeout=120)
+                    command = [compiler, *flags, "-o", str(out), str(src)]
+                    subprocess.run(command, check=True, capture_output=True, timeout=120)
                     os.replace(out, path)  # atomic: a concurrent process sees all of it or nothing
             lib = ctypes.CDLL(str(path))
         except (OSError, subprocess.SubprocessError):
