@@ -904,3 +904,26 @@ def _fresh_blend(self, q, x, theta, rows=None):  # noqa: ANN001, ANN202 - the bl
     from sdsnet.models.pda import readout
 
     return readout.smooth_blend(theta, self._sqdist(x), self.adjacency, self._width())
+
+
+@needs_native
+def test_native_best_edge_is_the_masked_max():
+    """The winner's best-aligned edge as ``torch.where(adjacency[i], cos, −inf).max(-1)`` finds it: ties
+    and NaN go to the first, a winner without edges gets ``(−inf, 0)``."""
+    gen = torch.Generator().manual_seed(5)
+    big_n, batch = 12, 400
+    nodes = torch.rand(big_n, 2, generator=gen, dtype=F64)
+    nodes[3] = nodes[2]  # an edge of length 0
+    adj = torch.rand(big_n, big_n, generator=gen) < 0.3
+    adj = (adj | adj.T).fill_diagonal_(False)
+    adj[5] = adj[:, 5] = False
+    i = torch.randint(0, big_n, (batch,), generator=gen)
+    qdot = torch.randn(batch, 2, generator=gen, dtype=F64).round(decimals=1)  # ties in the cosines
+    qdot[::9] = 0.0
+    sq = (nodes * nodes).sum(-1)
+    edge_len = (sq.unsqueeze(0) + sq.unsqueeze(1) - 2.0 * nodes @ nodes.T).clamp(min=0.0).sqrt()
+    dot, own, speed = qdot @ nodes.T, (qdot * nodes[i]).sum(-1, keepdim=True), qdot.norm(dim=-1, keepdim=True)
+    cos = (dot - own) / (edge_len[i] * speed).clamp(min=torch.finfo(F64).tiny)
+    ref = torch.where(adj[i], cos, -math.inf).max(dim=-1)
+    best, j = native.best_edge(dot, own, edge_len, speed, adj, i)
+    assert torch.equal(best.nan_to_num(7.0), ref.values.nan_to_num(7.0)) and torch.equal(j, ref.indices)

@@ -20,6 +20,8 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from sdsnet.models.pda import native
+
 
 class Connections(NamedTuple):
     """Running means of actions and responses with their counts: per edge ``action (N, N, m)``,
@@ -121,11 +123,16 @@ def associate_edges(
     gram = nodes_q @ nodes_q.T
     edge_len = (sq.unsqueeze(0) + sq.unsqueeze(1) - 2.0 * gram).clamp(min=0.0).sqrt()  # (N, N)
     # ⟨q̇, w_j − w_i⟩ for every j: (B, N)
-    dot = qdot @ nodes_q.T - (qdot * nodes_q[i]).sum(-1, keepdim=True)
     speed = qdot.norm(dim=-1, keepdim=True)
-    cos = dot / (edge_len[i] * speed).clamp(min=torch.finfo(dtype).tiny)
-    cos = torch.where(adjacency[i], cos, torch.full_like(cos, -float("inf")))
-    best, j = cos.max(dim=-1)
+    if native.available(nodes_q, qdot) and not kappa:  # the same, on the winners' edges only (in C)
+        best, j = native.best_edge(
+            qdot @ nodes_q.T, (qdot * nodes_q[i]).sum(-1, keepdim=True), edge_len, speed, adjacency, i
+        )
+    else:
+        dot = qdot @ nodes_q.T - (qdot * nodes_q[i]).sum(-1, keepdim=True)
+        cos = dot / (edge_len[i] * speed).clamp(min=torch.finfo(dtype).tiny)
+        cos = torch.where(adjacency[i], cos, torch.full_like(cos, -float("inf")))
+        best, j = cos.max(dim=-1)
     ok = best > 0
     if mask is not None:
         ok = ok & mask

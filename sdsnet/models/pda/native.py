@@ -220,6 +220,31 @@ void sdsnet_nearest(const double *x, const double *w, int64_t B, int64_t N, int6
         }
     }
 }
+
+/* the best-aligned GC of each pair's winner: over j with adj[i_b][j], cos = (dot[b][j] - own[b]) /
+   max(len[i_b][j] * speed[b], tiny), the largest (ties and NaN: the first), -inf and j = 0 where the winner
+   has no edge; as torch.where(adjacency[i], cos, -inf).max(-1) gives it. best, j: (B,) */
+void sdsnet_best_edge(const double *dot, const double *own, const double *len, const double *speed,
+                      const uint8_t *adj, const int64_t *i, int64_t B, int64_t N, double tiny,
+                      double *best, int64_t *j) {
+    for (int64_t b = 0; b < B; b++) {
+        const double *db = dot + b * N;
+        const double *lb = len + i[b] * N;
+        const uint8_t *ab = adj + i[b] * N;
+        double top = -1.0 / 0.0;
+        int64_t arg = 0;
+        for (int64_t c = 0; c < N; c++) {
+            if (!ab[c]) continue;
+            double den = lb[c] * speed[b];
+            if (den < tiny) den = tiny;
+            double v = (db[c] - own[b]) / den;
+            if (v != v) { top = v; arg = c; break; }
+            if (v > top) { top = v; arg = c; }
+        }
+        best[b] = top;
+        j[b] = arg;
+    }
+}
 """
 
 
@@ -258,6 +283,9 @@ def library() -> ctypes.CDLL | None:
         fn = lib.sdsnet_nearest
         fn.restype = None
         fn.argtypes = [ctypes.c_void_p] * 2 + [ctypes.c_int64] * 4 + [ctypes.c_void_p] * 4
+        fn = lib.sdsnet_best_edge
+        fn.restype = None
+        fn.argtypes = [ctypes.c_void_p] * 6 + [ctypes.c_int64] * 2 + [ctypes.c_double] + [ctypes.c_void_p] * 2
         fn = lib.sdsnet_connect_winners
         fn.restype = ctypes.c_int64
         fn.argtypes = [ctypes.c_void_p] * 6 + [ctypes.c_int64] * 2 + [ctypes.c_void_p] * 6
@@ -371,3 +399,21 @@ def nearest(x: Tensor, w: Tensor, k: int, distances: bool = True) -> tuple[Tenso
     out = [None if t is None else ctypes.c_void_p(t.data_ptr()) for t in (d2, values, indices, row)]
     lib.sdsnet_nearest(ctypes.c_void_p(x.data_ptr()), ctypes.c_void_p(w.data_ptr()), batch, big_n, n, k, *out)
     return d2, values, indices
+
+
+def best_edge(
+    dot: Tensor, own: Tensor, edge_len: Tensor, speed: Tensor, adjacency: Tensor, i: Tensor
+) -> tuple[Tensor, Tensor]:
+    """``torch.where(adjacency[i], (dot − own) / (edge_len[i] · speed).clamp(min=tiny), −inf).max(-1)`` for
+    ``dot: (B, N)``, ``own, speed: (B, 1)``, ``edge_len (N, N)``, ``adjacency (N, N)`` bool and the winners
+    ``i: (B,)``, computed on the winners' edges only: ``(best, j)``, ``(B,)`` each (float64, on the CPU)."""
+    lib = library()
+    assert lib is not None
+    batch, big_n = dot.shape
+    tensors = [t.contiguous() for t in (dot, own, edge_len, speed, adjacency, i.to(torch.long))]
+    best = torch.empty(batch, dtype=torch.float64)
+    j = torch.empty(batch, dtype=torch.long)
+    ptr = [ctypes.c_void_p(t.data_ptr()) for t in tensors]
+    tiny = torch.finfo(torch.float64).tiny
+    lib.sdsnet_best_edge(*ptr, batch, big_n, tiny, ctypes.c_void_p(best.data_ptr()), ctypes.c_void_p(j.data_ptr()))
+    return best, j
