@@ -166,22 +166,25 @@ class RBFInverse(LearnedInverse):
         self.initialised.fill_(True)
         self._initialised = True
 
-    @torch.compiler.disable  # compiled update (sim.compile): runs eagerly between two graphs
     def _solve(self) -> None:
         """``W = (gram + ridge I)⁻¹ moment``; raises the ridge tenfold (up to 8 times) if Cholesky fails.
 
-        One host read (whether the factorisation succeeded) per attempt."""
+        One host read (whether the factorisation succeeded) per attempt; the first attempt stands
+        outside the retry loop so that a compiled update (``sim.compile``) breaks its graph once there
+        and resumes after it."""
         eye = torch.eye(self.features, dtype=self.gram.dtype, device=self.gram.device)
         jitter = torch.full((), self.ridge, dtype=self.gram.dtype, device=self.gram.device)
         floor = torch.finfo(self.gram.dtype).eps * self.gram.diagonal().abs().max()
-        for _ in range(8):
-            chol, info = torch.linalg.cholesky_ex(self.gram + torch.maximum(jitter, floor) * eye)
+        chol, info = torch.linalg.cholesky_ex(self.gram + torch.maximum(jitter, floor) * eye)
+        for _ in range(7):
             if int(info) == 0:
-                self.weight.copy_(torch.cholesky_solve(self.moment, chol).T)
-                return
+                break
             jitter = jitter * 10.0
             floor = floor * 10.0
-        # every factorisation failed (e.g. non-finite statistics): keep the previous weights
+            chol, info = torch.linalg.cholesky_ex(self.gram + torch.maximum(jitter, floor) * eye)
+        if int(info) == 0:
+            self.weight.copy_(torch.cholesky_solve(self.moment, chol).T)
+        # else every factorisation failed (e.g. non-finite statistics): keep the previous weights
 
     def learn(self, q: Tensor, qdot: Tensor, u: Tensor, mask: Tensor | None = None) -> dict[str, Tensor]:
         """One ``_step`` from the pairs whose location lies in the region box (``learn_in_region``)."""
