@@ -29,6 +29,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
@@ -38,6 +39,7 @@ from sdsnet.run.metrics import write_json  # noqa: E402
 
 log = logging.getLogger("sdsnet")
 
+FIGURE_DPI = 110  # PNG and TensorBoard images
 HPARAM_GROUPS = ("plant", "network", "controller", "perturbation", "sim", "experiment")
 MAX_HPARAMS = 120
 MAX_HPARAM_METRICS = 80
@@ -117,10 +119,16 @@ class RunContext:
 
     def figure(self, name: str, fig: Figure, step: int = 0, tag: str | None = None, png: bool = True) -> None:
         """Write ``fig`` as ``<name>.png`` (when ``png``) and as the TensorBoard image ``tag``
-        (default ``figures/<name>``) at ``step``; close it."""
-        self.logger.figure(tag or f"figures/{name}", fig, step)
-        if png and bool(self.output.figure):
-            fig.savefig(self._file(f"{name}.png"), dpi=110)
+        (default ``figures/<name>``) at ``step``; close it. The figure is rendered once (at 110 dpi)
+        for both."""
+        save = png and bool(self.output.figure)
+        if save or self.logger.writer is not None:
+            fig.set_dpi(FIGURE_DPI)
+            fig.canvas.draw()
+            image = np.ascontiguousarray(np.asarray(fig.canvas.buffer_rgba())[..., :3])
+            self.logger.image(tag or f"figures/{name}", image, step)
+            if save:
+                plt.imsave(self._file(f"{name}.png"), image, dpi=FIGURE_DPI)
         plt.close(fig)
 
     def text_file(self, name: str, text: str) -> Path:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 from matplotlib.figure import Figure
 from torch.utils.tensorboard import SummaryWriter
 
@@ -62,6 +63,11 @@ class RunLogger:
         """Log a matplotlib figure (it stays open for saving to PNG)."""
         if self.writer is not None:
             self.writer.add_figure(tag, fig, step, close=False)
+
+    def image(self, tag: str, image: np.ndarray, step: int = 0) -> None:
+        """Log an already rendered figure, ``image: (H, W, 3)`` uint8."""
+        if self.writer is not None:
+            self.writer.add_image(tag, image, step, dataformats="HWC")
 
     def text(self, tag: str, text: str) -> None:
         """Log text (markdown; wrap code in a fenced block)."""
