@@ -927,3 +927,24 @@ def test_native_best_edge_is_the_masked_max():
     ref = torch.where(adj[i], cos, -math.inf).max(dim=-1)
     best, j = native.best_edge(dot, own, edge_len, speed, adj, i)
     assert torch.equal(best.nan_to_num(7.0), ref.values.nan_to_num(7.0)) and torch.equal(j, ref.indices)
+
+
+@needs_native
+def test_native_running_mean_is_the_torch_one(monkeypatch):
+    """The C running means: the numbers of the batched torch ones (rows hit many times, left-out pairs)."""
+    from sdsnet.models.pda import hebbian
+
+    gen = torch.Generator().manual_seed(6)
+    for rows, batch, mask in [(5, 300, True), (400, 64, False), (1, 7, True), (30, 0, False)]:
+        mean_u, mean_xi = torch.randn(rows, 3, generator=gen, dtype=F64), torch.randn(rows, 2, generator=gen, dtype=F64)
+        count = torch.randint(0, 5, (rows,), generator=gen)
+        index = torch.randint(0, rows, (batch,), generator=gen)
+        u, xi = torch.randn(batch, 3, generator=gen, dtype=F64), torch.randn(batch, 2, generator=gen, dtype=F64)
+        keep = torch.rand(batch, generator=gen) > 0.3 if mask else None
+        out = []
+        for enabled in (False, True):
+            monkeypatch.setattr(native, "ENABLED", enabled)
+            state = (mean_u.clone(), mean_xi.clone(), count.clone())
+            hebbian.running_mean(*state, index, u, xi, keep)
+            out.append(state)
+        assert all(torch.equal(a, b) for a, b in zip(*out))

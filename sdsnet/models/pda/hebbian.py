@@ -46,6 +46,9 @@ def running_mean(
 
     Pairs where ``mask`` is false count for nothing (their ``index`` must still be a valid row). Only
     the rows in ``index`` are written."""
+    if native.running_mean_available(mean_u, mean_xi, count, u, xi):  # the same numbers, in C
+        native.running_mean(mean_u, mean_xi, count, index, u, xi, mask)
+        return
     rows = mean_u.shape[0]
     if mask is None:
         ones = torch.ones_like(index)

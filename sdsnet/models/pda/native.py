@@ -245,6 +245,57 @@ void sdsnet_best_edge(const double *dot, const double *own, const double *len, c
         j[b] = arg;
     }
 }
+
+/* hebbian.running_mean in place: the pairs (u (K, a), xi (K, b)) into rows index (K,) of mean_u (R, a),
+   mean_xi (R, b), count (R,); a pair where mask is 0 counts for nothing (mask NULL: all count). Each row's
+   sums run over its pairs in sample order from +0, as index_add_ adds them; then
+   mean + (sum - n * mean) / max(count + n, 1). work: slot (R,) all -1 on entry (and on return),
+   rows (K,), adds (K,), sums (K, a + b). */
+void sdsnet_running_mean(double *mean_u, double *mean_xi, int64_t *count, const int64_t *index, const double *u,
+                         const double *xi, const uint8_t *mask, int64_t K, int64_t a, int64_t b, int64_t *slot,
+                         int64_t *rows, int64_t *adds, double *sums) {
+    int64_t used = 0, width = a + b;
+    for (int64_t k = 0; k < K; k++) {
+        int64_t r = index[k];
+        int64_t s = slot[r];
+        if (s < 0) {
+            s = slot[r] = used++;
+            rows[s] = r;
+            adds[s] = 0;
+            for (int64_t c = 0; c < width; c++) sums[s * width + c] = 0.0;
+        }
+        int on = mask ? mask[k] != 0 : 1;
+        adds[s] += on;
+        double *sum = sums + s * width;
+        for (int64_t c = 0; c < a; c++) sum[c] = sum[c] + (on ? u[k * a + c] : 0.0);
+        for (int64_t c = 0; c < b; c++) sum[a + c] = sum[a + c] + (on ? xi[k * b + c] : 0.0);
+    }
+    for (int64_t s = 0; s < used; s++) {
+        int64_t r = rows[s], n = adds[s];
+        slot[r] = -1;
+        int64_t old_count = count[r];
+        count[r] = old_count + n;
+        if (n <= 0) continue;
+        double total = (double)(old_count + n);
+        if (total < 1.0) total = 1.0;
+        double nf = (double)n;
+        const double *sum = sums + s * width;
+        for (int64_t c = 0; c < a; c++) {
+            double old = mean_u[r * a + c];
+            double t = nf * old;
+            t = sum[c] - t;
+            t = t / total;
+            mean_u[r * a + c] = old + t;
+        }
+        for (int64_t c = 0; c < b; c++) {
+            double old = mean_xi[r * b + c];
+            double t = nf * old;
+            t = sum[a + c] - t;
+            t = t / total;
+            mean_xi[r * b + c] = old + t;
+        }
+    }
+}
 """
 
 
@@ -286,6 +337,9 @@ def library() -> ctypes.CDLL | None:
         fn = lib.sdsnet_best_edge
         fn.restype = None
         fn.argtypes = [ctypes.c_void_p] * 6 + [ctypes.c_int64] * 2 + [ctypes.c_double] + [ctypes.c_void_p] * 2
+        fn = lib.sdsnet_running_mean
+        fn.restype = None
+        fn.argtypes = [ctypes.c_void_p] * 7 + [ctypes.c_int64] * 3 + [ctypes.c_void_p] * 4
         fn = lib.sdsnet_connect_winners
         fn.restype = ctypes.c_int64
         fn.argtypes = [ctypes.c_void_p] * 6 + [ctypes.c_int64] * 2 + [ctypes.c_void_p] * 6
@@ -417,3 +471,40 @@ def best_edge(
     tiny = torch.finfo(torch.float64).tiny
     lib.sdsnet_best_edge(*ptr, batch, big_n, tiny, ctypes.c_void_p(best.data_ptr()), ctypes.c_void_p(j.data_ptr()))
     return best, j
+
+
+def running_mean_available(mean_u: Tensor, mean_xi: Tensor, count: Tensor, u: Tensor, xi: Tensor) -> bool:
+    """Whether ``running_mean`` can run on these tensors (CPU, float64 contiguous means, long counts)."""
+    return (
+        ENABLED
+        and all(t.device.type == "cpu" for t in (mean_u, mean_xi, count, u, xi))
+        and all(t.dtype == torch.float64 for t in (mean_u, mean_xi, u, xi))
+        and count.dtype == torch.long
+        and mean_u.dim() == mean_xi.dim() == 2
+        and mean_u.is_contiguous()
+        and mean_xi.is_contiguous()
+        and count.is_contiguous()
+        and not torch.compiler.is_compiling()
+        and library() is not None
+    )
+
+
+def running_mean(
+    mean_u: Tensor, mean_xi: Tensor, count: Tensor, index: Tensor, u: Tensor, xi: Tensor, mask: Tensor | None
+) -> None:
+    """``hebbian.running_mean`` in place, the same numbers (needs ``running_mean_available``)."""
+    lib = library()
+    assert lib is not None
+    rows, a = mean_u.shape
+    b = mean_xi.shape[1]
+    batch = index.shape[0]
+    index, u, xi = index.to(torch.long).contiguous(), u.contiguous(), xi.contiguous()
+    mask_t = None if mask is None else mask.to(torch.bool).contiguous()
+    slot = torch.full((rows,), -1, dtype=torch.long)
+    work = (torch.empty(batch, dtype=torch.long), torch.empty(batch, dtype=torch.long))
+    sums = torch.empty(batch, a + b, dtype=torch.float64)
+    tensors = (mean_u, mean_xi, count, index, u, xi)
+    ptr = [ctypes.c_void_p(t.data_ptr()) for t in tensors]
+    ptr.append(None if mask_t is None else ctypes.c_void_p(mask_t.data_ptr()))
+    rest = [ctypes.c_void_p(t.data_ptr()) for t in (slot, *work, sums)]
+    lib.sdsnet_running_mean(*ptr, batch, a, b, *rest)
