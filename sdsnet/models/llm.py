@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
@@ -107,9 +108,16 @@ class LLMInverse(LearnedInverse):
         self.register_buffer("_schedule", torch.tensor(table, dtype=f64), persistent=False)
         if topology == "lattice":  # squared lattice distances between nodes, for the neighbourhood
             self.register_buffer("_lattice_d2", squared_distances(lattice, lattice), persistent=False)
+            # its distinct values (integers) and where each lies: exp() of the few values, gathered, is the
+            # table exp() of the whole gives, at a fraction of the cost (exp is slow where it underflows)
+            values, index = torch.unique(self._lattice_d2, return_inverse=True)
+            self.register_buffer("_lattice_d2_values", values, persistent=False)
+            self.register_buffer("_lattice_d2_index", index, persistent=False)
         # working memory of learn and forward, kept between calls: (B, N)- and (N, p, B)-sized
         # temporaries allocated afresh cost their page faults, about as much as their arithmetic
         self._scratch_buffers: dict[str, Tensor] = {}
+        self._scratch_views: dict[str, tuple[tuple[int, ...], Tensor]] = {}  # the last view of each
+        self._winner_cache: tuple[Tensor, Tensor, Tensor] | None = None  # (x, prototypes, winners), see _winner_of
 
     def num_units(self) -> int:
         return int(self.prototypes.shape[0])
@@ -148,12 +156,16 @@ class LLMInverse(LearnedInverse):
         contents are undefined, and it stays valid until the next request for ``name``."""
         if torch.compiler.is_compiling():  # traced (a compiled rollout): plain temporaries
             return torch.empty(shape, dtype=like.dtype, device=like.device)
+        last = self._scratch_views.get(name)  # the view given last time, if of the same shape
+        if last is not None and last[0] == shape and last[1].dtype == like.dtype and last[1].device == like.device:
+            return last[1]
         size = math.prod(shape)
         buf = self._scratch_buffers.get(name)
         if buf is None or buf.numel() < size or buf.dtype != like.dtype or buf.device != like.device:
-            buf = torch.empty(size, dtype=like.dtype, device=like.device)
-            self._scratch_buffers[name] = buf
-        return buf[:size].view(shape)
+            buf = self._scratch_buffers[name] = torch.empty(size, dtype=like.dtype, device=like.device)
+        view = buf[:size].view(shape)
+        self._scratch_views[name] = (shape, view)
+        return view
 
     def _distances(self, x: Tensor) -> Tensor:
         """``‖x_b − w_r‖²``: ``(B, N)``, the values of ``squared_distances(x, w)`` (for dim ≤ 4 the
@@ -176,33 +188,58 @@ class LLMInverse(LearnedInverse):
         """``argmin`` over the nodes (the first of equal distances), as ``min``'s indices (faster on the CPU)."""
         return dist.min(-1).indices
 
+    def _winner_of(self, x: Tensor) -> Tensor:
+        """The winners ``argmin_r ‖x_b − w_r‖²`` of locations ``x: (B, dim)``: ``(B,)``.
+
+        On the CPU the last answer is kept with the locations and prototypes it was found for and
+        given again while both hold the same values (compared in full): the controller asks twice
+        per control step at the same state and the step asks once more (an affine input's location
+        depends on q only), so the distances are computed once per step instead of three times."""
+        cacheable = x.device.type == "cpu" and not torch.compiler.is_compiling()
+        cache = self._winner_cache if cacheable else None
+        if cache is not None and cache[0].shape == x.shape and torch.equal(cache[0], x):
+            if torch.equal(cache[1], self.prototypes):
+                return cache[2]
+        winner = self._winners(self._distances(x))
+        if cacheable:
+            self._winner_cache = (x.detach().clone(), self.prototypes.detach().clone(), winner)
+        return winner
+
     def forward(self, q: Tensor, qdot: Tensor) -> Tensor:
         x = self._location(q, qdot)
-        return self._predict(x, qdot, self._winners(self._distances(x)))
+        return self._predict(x, qdot, self._winner_of(x))
 
     def _predict(self, x: Tensor, qdot: Tensor, winner: Tensor) -> Tensor:
         """The winner's local model at ``x``: ``(B, m)``."""
         z = self._regressor(x, qdot, winner)
-        return torch.einsum("bmp,bp->bm", self.theta[winner], z)
+        return torch.bmm(self.theta[winner], z[:, :, None]).squeeze(-1)  # einsum("bmp,bp->bm")'s product
 
     # ----------------------------------------------------------------------------- learning
-    def _neighbourhood(self, dist: Tensor | None, winner: Tensor, sigma: Tensor, two_sigma2: Tensor) -> Tensor:
-        """``h: (B, N)``: lattice Gaussian around the winner, or neural-gas rank decay (``sigma``, ``two_sigma2``
-        = 2σ²: 0-dim; ``dist``: the graph's distances, unused on the lattice)."""
-        if self.topology == "lattice":
-            table = torch.exp(-self._lattice_d2 / two_sigma2)
-            out = self._scratch("h", winner.shape[0], table.shape[1], like=table)
-            return torch.index_select(table, 0, winner, out=out)
+    def _neighbourhood(self, dist: Tensor | None, winner: Tensor, sigma: Tensor, table: Tensor | None) -> Tensor:
+        """``h: (B, N)``: lattice Gaussian around the winner (the rows of ``table``, ``_lattice_table``), or
+        neural-gas rank decay (``sigma``: 0-dim; ``dist``: the graph's distances)."""
+        if table is not None:
+            return torch.index_select(
+                table, 0, winner, out=self._scratch("h", winner.shape[0], table.shape[1], like=table)
+            )
         rank = dist.argsort(-1).argsort(-1).to(dist.dtype)
         return torch.exp(-rank / sigma)
+
+    def _lattice_table(self, two_sigma2: Tensor) -> Tensor | None:
+        """``exp(−‖g_r − g_s‖²/2σ²)``: ``(N, N)``, symmetric (``None`` for the graph)."""
+        if self.topology != "lattice":
+            return None
+        return torch.exp(-self._lattice_d2_values / two_sigma2)[self._lattice_d2_index]
 
     def learn(self, q: Tensor, qdot: Tensor, u: Tensor, mask: Tensor | None = None) -> dict[str, Tensor]:
         """One ``_step`` from the pairs whose location lies in the region box (``learn_in_region``)."""
         x = self.normalise_q(q) if self.input == "affine" else self.features_input(q, qdot)
-        return self.learn_in_region(x, q, qdot, u, mask, self._step)
+        return self.learn_in_region(x, q, qdot, u, mask, functools.partial(self._step, x=x))
 
-    def _step(self, q: Tensor, qdot: Tensor, u: Tensor, inside: Tensor, valid: Tensor) -> dict[str, Tensor]:
-        """The batch step of the class docstring, on the pairs of ``inside``.
+    def _step(
+        self, q: Tensor, qdot: Tensor, u: Tensor, inside: Tensor, valid: Tensor, x: Tensor | None = None
+    ) -> dict[str, Tensor]:
+        """The batch step of the class docstring, on the pairs of ``inside`` (``x``: the unclamped locations).
 
         Those rows are indexed out (one host read): the sums over the batch then add up exactly the
         terms, in the order, of a batch holding only them. (Zero-weighted rows would change how
@@ -213,28 +250,29 @@ class LLMInverse(LearnedInverse):
             self.journal(t)
         rates = self._rates()
         eps, eps_out, sigma, two_sigma2 = rates[0], rates[1], rates[2], rates[3]
-        x_all = self._location(q, qdot)
-        dist_all = self._distances(x_all)
-        winner_all = self._winners(dist_all)
+        x_all = self._location(q, qdot) if x is None else x.clamp(0.0, 1.0)
+        dist_all = self._distances(x_all) if self.topology == "graph" else None  # the lattice's h needs none
+        winner_all = self._winner_of(x_all) if dist_all is None else self._winners(dist_all)
         rows = inside.nonzero().squeeze(-1)
         everything = rows.numel() == q.shape[0]
         if everything:
             x, qd, u_in, dist_in, winner_in = x_all, qdot, u, dist_all, winner_all
         else:
             x, qd, u_in, winner_in = x_all[rows], qdot[rows], u[rows], winner_all[rows]
-            dist_in = dist_all[rows] if self.topology == "graph" else dist_all  # the lattice's h needs no distances
+            dist_in = None if dist_all is None else dist_all[rows]
         count = self.num_units()
         weight = torch.zeros(count, dtype=u.dtype, device=u.device)  # Σ_b h_rb
         pull = torch.zeros_like(self.prototypes)  # Σ_b h_rb (x_b − w_r)
         correction = torch.zeros_like(self.theta)  # Σ_b h_rb e_rb z_rbᵀ/‖z_rb‖²
         sq_err = torch.zeros((), dtype=u.dtype, device=u.device)
         local = self._local_node_major if self._node_major() else self._local_reference
+        table = self._lattice_table(two_sigma2)
         chunk = max(1, CHUNK_ELEMENTS // count)
         for start in range(0, x.shape[0], chunk):
             sl = slice(start, start + chunk)
             xb, qdb, ub = x[sl], qd[sl], u_in[sl]
-            dist, winner = (dist_in[sl] if self.topology == "graph" else None), winner_in[sl]
-            h = self._neighbourhood(dist, winner, sigma, two_sigma2)
+            dist, winner = (None if dist_in is None else dist_in[sl]), winner_in[sl]
+            h = self._neighbourhood(dist, winner, sigma, table)
             sq, corr = local(xb, qdb, ub, winner, h)
             sq_err = sq_err + sq
             h_sum = h.sum(0)
@@ -253,7 +291,8 @@ class LLMInverse(LearnedInverse):
         self.theta.add_(correction * (inv_norm * eps_out)[:, None, None])
         move = pull * (inv_norm * eps)[:, None]
         # keep the local map continuous where the prototype moved: y_r += A_r Δw_r
-        self.theta[:, :, 0] += torch.einsum("nmd,nd->nm", self.theta[:, :, 1 : 1 + self.dim], move / self.rho)
+        slopes = self.theta[:, :, 1 : 1 + self.dim]
+        self.theta[:, :, 0] += torch.bmm(slopes, (move / self.rho)[:, :, None]).squeeze(-1)  # einsum("nmd,nd->nm")
         self.prototypes.add_(move)
         self.steps += 1
         return {"loss": loss, "eps": eps, "eps_out": eps_out, "sigma": sigma}
@@ -266,7 +305,7 @@ class LLMInverse(LearnedInverse):
     def _node_major(self) -> bool:
         return self.m >= 2 and self.theta.device.type == "cpu"
 
-    def _local_reference(self, xb: Tensor, qdb: Tensor, ub: Tensor, winner: Tensor, h: Tensor) -> tuple[Tensor, ...]:
+    def _local_reference(self, xb: Tensor, qdb: Tensor, ub: Tensor, winner: Tensor, h: Tensor) -> tuple:
         """``(Σ_b e_{s_b b}², correction (N, m, p))`` from ``(b, N, p)`` regressors."""
         z = self._regressor(xb, qdb)  # (b, N, p)
         err = ub[:, None, :] - torch.einsum("nmp,bnp->bnm", self.theta, z)  # every node's local error
@@ -274,16 +313,21 @@ class LLMInverse(LearnedInverse):
         scaled = (h[..., None] * err) / z.pow(2).sum(-1, keepdim=True)  # (b, N, m)
         return sq, torch.einsum("bnm,bnp->nmp", scaled, z)
 
-    def _local_node_major(self, xb: Tensor, qdb: Tensor, ub: Tensor, winner: Tensor, h: Tensor) -> tuple[Tensor, ...]:
-        """``_local_reference`` with ``(N, p, b)`` regressors and ``(N, m, b)`` errors."""
+    def _local_node_major(self, xb: Tensor, qdb: Tensor, ub: Tensor, winner: Tensor, h: Tensor) -> tuple:
+        """``_local_reference`` with ``(N, p, b)`` regressors; the elementwise work on ``(m, N, b)``."""
         z = self._regressor_nodes(xb, qdb)  # (N, p, b)
         count, b, m = z.shape[0], z.shape[2], self.m
-        err = torch.bmm(self.theta, z, out=self._scratch("err", count, m, b, like=z))
-        err = torch.sub(ub.T.contiguous(), err, out=err)  # (N, m, b)
-        sq = err[winner, :, torch.arange(b, device=winner.device)].pow(2).sum()  # (b, m), as the reference's gather
-        weighted = torch.mul(h.T[:, None, :], err, out=self._scratch("weighted", count, m, b, like=z))
-        scaled = self._scratch("scaled", count, b, m, like=z)  # (N, b, m)
-        torch.div(weighted, self._sq_norm(z)[:, None, :], out=scaled.transpose(1, 2))
+        fit = torch.bmm(self.theta, z, out=self._scratch("fit", count, m, b, like=z))  # (N, m, b)
+        err = torch.sub(
+            ub.T.contiguous()[:, None, :], fit.transpose(0, 1), out=self._scratch("err", m, count, b, like=z)
+        )
+        sq = err[:, winner, torch.arange(b, device=winner.device)].T.contiguous().pow(2).sum()  # (b, m), as the gather
+        h_nodes = self._scratch("h_nodes", count, b, like=z).copy_(h.T)  # (N, b)
+        weighted = torch.mul(h_nodes, err, out=err)  # (m, N, b)
+        # divided into the (N, b, m) layout whose products give the reference's sums, one m-slice at a time
+        scaled, norm = self._scratch("scaled", count, b, m, like=z), self._sq_norm(z)
+        for j in range(m):
+            torch.div(weighted[j], norm, out=scaled[:, :, j])
         return sq, torch.bmm(z, scaled).transpose(1, 2)
 
     def _regressor_nodes(self, x: Tensor, qdot: Tensor) -> Tensor:
