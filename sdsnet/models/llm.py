@@ -325,7 +325,8 @@ class LLMInverse(LearnedInverse):
         h_nodes = self._scratch("h_nodes", count, b, like=z).copy_(h.T)  # (N, b)
         weighted = torch.mul(h_nodes, err, out=err)  # (m, N, b)
         # divided into the (N, b, m) layout whose products give the reference's sums, one m-slice at a time
-        scaled, norm = self._scratch("scaled", count, b, m, like=z), self._sq_norm(z)
+        shared = (qdb / self.qdot_scale) if self.input == "affine" and self.n == 2 else None
+        scaled, norm = self._scratch("scaled", count, b, m, like=z), self._sq_norm(z, shared)
         for j in range(m):
             torch.div(weighted[j], norm, out=scaled[:, :, j])
         return sq, torch.bmm(z, scaled).transpose(1, 2)
@@ -343,19 +344,22 @@ class LLMInverse(LearnedInverse):
             z[:, 1 + self.dim :] = (qdot / self.qdot_scale).T[None]
         return z
 
-    def _sq_norm(self, z: Tensor) -> Tensor:
+    def _sq_norm(self, z: Tensor, qn: Tensor | None = None) -> Tensor:
         """``‖z_rb‖²`` of ``(N, p, b)`` regressors: ``(N, b)``, the values of the reference's
         ``z.pow(2).sum(-1)`` over ``(b, N, p)``; for p = 5 that reduction adds
-        ``((((z₀² + z₄²) + z₁²) + z₂²) + z₃²`` (z₀ = 1), which is summed here that way."""
+        ``((((z₀² + z₄²) + z₁²) + z₂²) + z₃²`` (z₀ = 1), which is summed here that way. ``qn: (b, 2)``:
+        z₃ and z₄ when they are the same for every node (the affine input's q̇/qdot_scale)."""
         if z.shape[1] != 5:
             return z.permute(2, 0, 1).contiguous().pow(2).sum(-1).T
         shape = (z.shape[0], z.shape[2])
-        out = torch.mul(z[:, 4], z[:, 4], out=self._scratch("norm", *shape, like=z))
-        out += 1.0
-        term = self._scratch("norm_term", *shape, like=z)
-        for k in (1, 2, 3):
+        out, term = self._scratch("norm", *shape, like=z), self._scratch("norm_term", *shape, like=z)
+        if qn is None:
+            torch.mul(z[:, 4], z[:, 4], out=out).add_(1.0)
+        else:
+            torch.mul(z[:, 1], z[:, 1], out=out).add_(1.0 + qn[:, 1] * qn[:, 1])  # (1 + z₄²) + z₁²
+        for k in (1, 2, 3) if qn is None else (2,):
             out += torch.mul(z[:, k], z[:, k], out=term)
-        return out
+        return out if qn is None else out.add_(qn[:, 0] * qn[:, 0])
 
     def coverage(self, q: Tensor) -> Tensor:
         """``max_r v_r exp(−‖q̂ − w_r‖²/2ρ²)`` over the q-part of the prototypes (q̂ unclamped),
