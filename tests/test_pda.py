@@ -790,13 +790,15 @@ needs_native = pytest.mark.skipif(native.library() is None, reason="no C compile
 @pytest.mark.parametrize("n", [1, 2, 3, 4])
 def test_native_neural_gas_is_the_torch_loop(monkeypatch, n):
     """The C loop moves the prototypes and picks winners and runners-up bit for bit as the torch loop,
-    with ties (samples on a node, nodes on each other) and left-out samples."""
+    with ties (samples on a node, nodes on each other), left-out samples, and small λ (where it ranks and
+    moves only the nodes whose step does not round away)."""
     gen = torch.Generator().manual_seed(n)
-    for big_n, count, lam in [(2, 30, 1.0), (9, 200, 3.0), (40, 300, 10.0), (150, 64, 0.05)]:
+    for big_n, count, lam in [(2, 30, 1.0), (9, 200, 3.0), (40, 300, 10.0), (150, 64, 0.05), (60, 400, 0.5)]:
         w0 = torch.rand(big_n, n, generator=gen, dtype=F64)
         w0[1] = w0[0]
         x = torch.rand(count, n, generator=gen, dtype=F64) * 1.4 - 0.2
         x[::7] = w0[0]
+        w0[-1, 0] = 1e-30 * (lam < 1)  # near 0: a small step there still counts (only the top ranks are skipped)
         valid = torch.rand(count, generator=gen) > 0.1
         eps = 0.5 * torch.rand(count, generator=gen, dtype=F64)
         lam_k = torch.full((count,), lam, dtype=F64)

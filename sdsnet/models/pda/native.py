@@ -78,13 +78,24 @@ static void rank_sort(const double *d, const uint64_t *key, int64_t *idx, int64_
 void sdsnet_neural_gas(double *w, const double *x, const double *g, int64_t N, int64_t n, int64_t K,
                        double *best, int64_t *winner, int64_t *runner_up, double *diff, double *d,
                        uint64_t *key, int64_t *idx, int64_t *tmp, double *h) {
+    (void)h;
+    /* wmin: a lower bound of every |w| coordinate (0 if one is NaN), kept through the updates */
+    double wmin = 1.0 / 0.0;
+    for (int64_t e = 0; e < N * n; e++) {
+        double a = w[e] < 0 ? -w[e] : w[e];
+        if (a != a) wmin = 0.0;
+        else if (a < wmin) wmin = a;
+    }
     for (int64_t k = 0; k < K; k++) {
         const double *xk = x + k * n;
+        double dmax = 0.0; /* the largest |x_k - w| coordinate (NaN stays NaN) */
         for (int64_t i = 0; i < N; i++) {
             double s = 0.0;
             for (int64_t c = 0; c < n; c++) {
                 double t = xk[c] - w[i * n + c];
                 diff[i * n + c] = t;
+                double a = t < 0 ? -t : t;
+                if (a > dmax || a != a) dmax = a;
                 double t2 = t * t;
                 s = c == 0 ? t2 : s + t2;
             }
@@ -92,16 +103,39 @@ void sdsnet_neural_gas(double *w, const double *x, const double *g, int64_t N, i
             uint64_t bits;
             memcpy(&bits, &s, sizeof bits);
             key[i] = s != s ? UINT64_MAX : (s == 0.0 ? 0 : bits);
-            idx[i] = i;
         }
-        rank_sort(d, key, idx, tmp, N);
         const double *gk = g + k * N;
-        for (int64_t r = 0; r < N; r++) h[idx[r]] = gk[r];
-        for (int64_t i = 0; i < N; i++) {
-            double hi = h[i];
+        /* ranks >= R leave every coordinate as it is: |round(g_r diff)| < 2^-54 |w| rounds away (so they
+           need not be ranked or applied); R >= 2 for the winner and runner-up */
+        int64_t R = N;
+        double scale = dmax * 72057594037927936.0; /* 2^56 */
+        while (R > 2 && gk[R - 1] * scale < wmin) R--;
+        if (R > 32) {
+            rank_sort(d, key, idx, tmp, N);
+        } else { /* the R smallest by (key, index), in order */
+            int64_t count = 0;
+            for (int64_t i = 0; i < N; i++) {
+                uint64_t kv = key[i];
+                if (count == R) {
+                    if (!(kv < key[idx[R - 1]])) continue;
+                    count--;
+                }
+                int64_t p = count;
+                while (p > 0 && key[idx[p - 1]] > kv) { idx[p] = idx[p - 1]; p--; }
+                idx[p] = i;
+                count++;
+            }
+        }
+        for (int64_t r = 0; r < R; r++) {
+            int64_t i = idx[r];
+            double hi = gk[r];
             for (int64_t c = 0; c < n; c++) {
                 double t = hi * diff[i * n + c];
-                w[i * n + c] = w[i * n + c] + t;
+                double v = w[i * n + c] + t;
+                w[i * n + c] = v;
+                double a = v < 0 ? -v : v;
+                if (a != a) wmin = 0.0;
+                else if (a < wmin) wmin = a;
             }
         }
         best[k] = d[idx[0]];
