@@ -197,8 +197,10 @@ class LearnedInverse(InverseModel):
     same with the statistics as Python floats (one host read).
     ``compilable_update``: whether ``update_tensors`` may run as a ``torch.compile``-d function (the
     online loop does so under ``sim.compile``): a model whose tensors keep their shapes while it
-    learns (and whose ``learn`` takes ``mask``) sets it true; growing models (their buffers change
-    size, so every step would recompile) leave it false and learn eagerly.
+    learns (and whose ``learn`` takes ``mask``) may set it true. ``grows``: its buffers change size
+    while it learns (growing networks), so under ``sim.compile`` the loop keeps its forward (the
+    controller's act) and its update eager and compiles only the plant's substeps (a compiled
+    graph would be rebuilt after every growth).
     All state lives in parameters and buffers (tensors only: no ``get_extra_state`` dicts, so that
     ``torch.load(weights_only=True)`` works); a model whose buffers change size (growing networks)
     overrides ``_load_from_state_dict`` to resize them before loading. The generator's current
@@ -206,6 +208,7 @@ class LearnedInverse(InverseModel):
     """
 
     compilable_update: bool = False
+    grows: bool = False
 
     def __init__(
         self,

@@ -26,7 +26,7 @@ from sdsnet.run.builders import build_controller
 from sdsnet.run.context import stream_generator
 from sdsnet.sim.compiled import compile_context, compiled, use_compiled
 from sdsnet.sim.rollout import columns, columns_state
-from sdsnet.sim.step import learning_interval
+from sdsnet.sim.step import learning_interval, learning_interval_compiled_plant
 
 PAIR_STATES = ("start", "midpoint", "end")
 
@@ -236,10 +236,13 @@ class OnlineLearner:
             held = held.reshape(self.steps, s.batch, -1)
             held = held[(torch.arange(self.steps) // s.babble_hold_steps) * s.babble_hold_steps]
         controller.reset(q)
-        fast, layout = (compiled(learning_interval), columns) if self.compiled else (learning_interval, None)
-        update = network.update_tensors
-        if self.compiled and network.compilable_update:  # the network's guarded step, compiled too
-            update = functools.partial(compiled(type(network).update_tensors), network)
+        fast, layout, update = learning_interval, None, network.update_tensors
+        if self.compiled and not network.grows:  # act and plant as one kernel
+            fast, layout = compiled(learning_interval), columns
+            if network.compilable_update:  # and the network's guarded update
+                update = functools.partial(compiled(type(network).update_tensors), network)
+        elif self.compiled:  # a growing network: its act and update eager, the plant's substeps compiled
+            fast, layout = learning_interval_compiled_plant, columns
         if self.compiled:  # every (B, k) tensor the kernel reads, column-major (see sdsnet.sim.rollout.columns)
             q, q_star = columns(q), columns(q_star)
             noise = noise.transpose(1, 2).contiguous().transpose(1, 2)

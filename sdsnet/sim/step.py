@@ -44,6 +44,32 @@ def learning_interval(
     return plant_interval(plant, q, u, active, noise, exploration, dt, n_sub, integrator, control_dt, layout)
 
 
+def learning_interval_compiled_plant(
+    plant: ControlAffinePlant,
+    controller: Controller,
+    q: Tensor,
+    q_star: Tensor,
+    active: Tensor,
+    held: Tensor | None,
+    noise: Tensor,
+    exploration: float,
+    dt: float,
+    n_sub: int,
+    integrator: str,
+    control_dt: float,
+    layout: Callable[[Tensor], Tensor] | None = None,
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``learning_interval`` with the controller's act eager and only ``plant_interval`` compiled (same
+    arguments and returns): for a network whose tensors change shape while it learns (the PDA map,
+    LWPR), whose compiled act would recompile after every growth."""
+    from sdsnet.sim.compiled import compiled
+
+    u = held if held is not None else controller.act(q, q_star, active=active)
+    if layout is not None:
+        u = layout(u)
+    return compiled(plant_interval)(plant, q, u, active, noise, exploration, dt, n_sub, integrator, control_dt, layout)
+
+
 def plant_interval(
     plant: ControlAffinePlant,
     q: Tensor,
