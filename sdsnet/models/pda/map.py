@@ -441,8 +441,9 @@ class PDAMap(PlanningMixin, LearnedInverse):
             if torch.equal(kept, q):  # a host read: free on the CPU
                 return cache[3]
         if native.nearest_available(x, self.prototypes):  # distances and the three nearest in one pass
-            d2, values, indices = native.nearest(x, self.prototypes, min(3, self.num_nodes))
-            blend = readout.smooth_blend(theta, d2, self.adjacency, self._width(), near=(values, indices))
+            divisor = -(2.0 * self._width() ** 2)  # y = exp((d² − d²_min) / −2σ²), as readout.smooth_blend
+            arg, _, indices = native.nearest(x, self.prototypes, min(3, self.num_nodes), divisor=divisor)
+            blend = readout.blend_activities(theta, arg.exp_(), indices, self.adjacency)
         else:
             blend = readout.smooth_blend(theta, self._sqdist(x), self.adjacency, self._width())
         self._blend = (made_of, versions, q.detach().clone(), blend) if caching and not blend.requires_grad else None

@@ -202,9 +202,9 @@ int64_t sdsnet_connect_winners(uint8_t *adj, int64_t *age, const int64_t *a, con
 /* squared distances of x (B, n) to w (N, n), the coordinates summed one after another (into d2 (B, N)
    unless it is NULL), and per row the k nearest nodes in order as k argmin passes would give them
    (the smallest value, NaN first, ties by index; a picked node counts as +inf for the later passes):
-   values and indices (B, k). */
+   values and indices (B, k). With divisor != 0, d2 then holds (d2 - the row's smallest) / divisor. */
 void sdsnet_nearest(const double *x, const double *w, int64_t B, int64_t N, int64_t n, int64_t k,
-                    double *d2, double *values, int64_t *indices, double *row) {
+                    double *d2, double *values, int64_t *indices, double *row, double divisor) {
     for (int64_t b = 0; b < B; b++) {
         const double *xb = x + b * n;
         double *out = d2 ? d2 + b * N : row;
@@ -236,9 +236,7 @@ void sdsnet_nearest(const double *x, const double *w, int64_t B, int64_t N, int6
             }
             int64_t found[3] = {i0, i1, i2};
             for (int64_t r = 0; r < k; r++) { ib[r] = found[r]; vb[r] = out[found[r]]; }
-            continue;
-        }
-        for (int64_t r = 0; r < k; r++) { /* k argmin passes */
+        } else for (int64_t r = 0; r < k; r++) { /* k argmin passes */
             int64_t pick = -1;
             double best = 0.0;
             for (int64_t i = 0; i < N; i++) {
@@ -251,6 +249,10 @@ void sdsnet_nearest(const double *x, const double *w, int64_t B, int64_t N, int6
             }
             ib[r] = pick;
             vb[r] = out[pick];
+        }
+        if (d2 && divisor != 0.0) { /* (d2 - the smallest) / divisor in place, the smooth read-out's exponent */
+            double v0 = vb[0];
+            for (int64_t i = 0; i < N; i++) out[i] = (out[i] - v0) / divisor;
         }
     }
 }
@@ -330,6 +332,24 @@ void sdsnet_running_mean(double *mean_u, double *mean_xi, int64_t *count, const 
         }
     }
 }
+
+/* the smooth read-out's unnormalised weights, in place on y (B, N): y_j (g_1 [j in N(t_1)] + g_2 [j in N(t_2)])
+   with g_r added at t_r itself (after, in that order), for gate (B, 2) and top (B, 2) */
+void sdsnet_smooth_weights(double *y, const double *gate, const int64_t *top, const uint8_t *adj, int64_t B,
+                           int64_t N) {
+    for (int64_t b = 0; b < B; b++) {
+        int64_t t0 = top[2 * b], t1 = top[2 * b + 1];
+        double g0 = gate[2 * b], g1 = gate[2 * b + 1];
+        const uint8_t *a0 = adj + t0 * N, *a1 = adj + t1 * N;
+        double *yb = y + b * N;
+        for (int64_t j = 0; j < N; j++) {
+            double m = (a0[j] ? g0 : 0.0 * g0) + (a1[j] ? g1 : 0.0 * g1);
+            if (j == t0) m = m + g0;
+            if (j == t1) m = m + g1;
+            yb[j] = yb[j] * m;
+        }
+    }
+}
 """
 
 
@@ -367,7 +387,10 @@ def library() -> ctypes.CDLL | None:
         fn.argtypes = [ctypes.c_void_p] * 3 + [ctypes.c_int64] * 3 + [ctypes.c_void_p] * 9
         fn = lib.sdsnet_nearest
         fn.restype = None
-        fn.argtypes = [ctypes.c_void_p] * 2 + [ctypes.c_int64] * 4 + [ctypes.c_void_p] * 4
+        fn.argtypes = [ctypes.c_void_p] * 2 + [ctypes.c_int64] * 4 + [ctypes.c_void_p] * 4 + [ctypes.c_double]
+        fn = lib.sdsnet_smooth_weights
+        fn.restype = None
+        fn.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int64] * 2
         fn = lib.sdsnet_best_edge
         fn.restype = None
         fn.argtypes = [ctypes.c_void_p] * 6 + [ctypes.c_int64] * 2 + [ctypes.c_double] + [ctypes.c_void_p] * 2
@@ -472,10 +495,13 @@ def nearest_available(x: Tensor, w: Tensor) -> bool:
     return available(w, x) and not x.requires_grad
 
 
-def nearest(x: Tensor, w: Tensor, k: int, distances: bool = True) -> tuple[Tensor | None, Tensor, Tensor]:
+def nearest(
+    x: Tensor, w: Tensor, k: int, distances: bool = True, divisor: float = 0.0
+) -> tuple[Tensor | None, Tensor, Tensor]:
     """``base.squared_distances(x, w)`` ``(B, N)`` (``None`` unless ``distances``) and each row's ``k`` nearest
     nodes, as ``k`` passes of ``argmin`` find them (ties by index; a node found counts as +inf for the later
-    passes): their squared distances and indices, ``(B, k)`` each. The same numbers; needs ``nearest_available``."""
+    passes): their squared distances and indices, ``(B, k)`` each. The same numbers; needs ``nearest_available``.
+    With a ``divisor``, the first tensor is ``(d² − d²_min) / divisor`` instead (as torch computes it)."""
     lib = library()
     assert lib is not None
     x, w = x.contiguous(), w.contiguous()
@@ -485,7 +511,7 @@ def nearest(x: Tensor, w: Tensor, k: int, distances: bool = True) -> tuple[Tenso
     indices = torch.empty(batch, k, dtype=torch.long)
     row = torch.empty(big_n, dtype=torch.float64)
     out = [None if t is None else ctypes.c_void_p(t.data_ptr()) for t in (d2, values, indices, row)]
-    lib.sdsnet_nearest(ctypes.c_void_p(x.data_ptr()), ctypes.c_void_p(w.data_ptr()), batch, big_n, n, k, *out)
+    lib.sdsnet_nearest(ctypes.c_void_p(x.data_ptr()), ctypes.c_void_p(w.data_ptr()), batch, big_n, n, k, *out, divisor)
     return d2, values, indices
 
 
@@ -542,3 +568,28 @@ def running_mean(
     ptr.append(None if mask_t is None else ctypes.c_void_p(mask_t.data_ptr()))
     rest = [ctypes.c_void_p(t.data_ptr()) for t in (slot, *work, sums)]
     lib.sdsnet_running_mean(*ptr, batch, a, b, *rest)
+
+
+def weights_available(y: Tensor, top: Tensor) -> bool:
+    """Whether ``smooth_weights`` can run for activities ``y: (B, N)`` and the two nearest ``top: (B, 2)``."""
+    return (
+        ENABLED
+        and y.device.type == "cpu"
+        and y.dtype == torch.float64
+        and y.is_contiguous()
+        and top.shape[-1] == 2
+        and not y.requires_grad
+        and not torch.compiler.is_compiling()
+        and library() is not None
+    )
+
+
+def smooth_weights(y: Tensor, gate: Tensor, top: Tensor, adjacency: Tensor) -> Tensor:
+    """In place on ``y (B, N)`` and returned: ``y · (g₁ adjacency[t₁] + g₂ adjacency[t₂])`` with ``g_r`` added
+    at ``t_r`` (``readout.blend_activities``' weights before normalising; the same numbers)."""
+    lib = library()
+    assert lib is not None
+    batch, big_n = y.shape
+    tensors = (y, gate.to(torch.float64).contiguous(), top.to(torch.long).contiguous(), adjacency.contiguous())
+    lib.sdsnet_smooth_weights(*[ctypes.c_void_p(t.data_ptr()) for t in tensors], batch, big_n)
+    return y

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from sdsnet.models.pda import native
 from sdsnet.models.pda.hebbian import Connections
 
 FITS = ("connections", "correlation")
@@ -139,23 +140,31 @@ def smooth_blend(
     ``near``: the values and indices of the ``min(3, N)`` smallest entries of each row of ``d2``, in order,
     if the caller has them (``(B, k)`` each, as ``_nearest_k`` gives them)."""
     big_n = d2.shape[-1]
-    k = min(3, big_n)
-    values, indices = _nearest_k(d2, k) if near is None else near
+    values, indices = _nearest_k(d2, min(3, big_n)) if near is None else near
     # y = exp(−(d² − d²_min)/2σ²), 1 at the winner; dividing by −2σ² is negating and dividing by 2σ²
     y = (d2 - values[:, :1]).div_(-(2.0 * width**2)).exp_()  # (B, N)
+    return blend_activities(theta, y, indices, adjacency)
+
+
+def blend_activities(theta: Tensor, y: Tensor, indices: Tensor, adjacency: Tensor) -> Tensor:
+    """``smooth_blend`` from the activities ``y: (B, N)`` (1 at the winner; overwritten) and the indices of
+    the ``min(3, N)`` nearest nodes ``(B, k)``: the gates, the weights ``α``, the blend ``(B, m, d)``."""
+    big_n = y.shape[-1]
     y_near = y.gather(1, indices)  # (B, k)
-    third = y_near[:, 2:3] if k == 3 else torch.zeros_like(y_near[:, :1])
+    third = y_near[:, 2:3] if indices.shape[1] == 3 else torch.zeros_like(y_near[:, :1])
     gate = (y_near[:, :2] - third).clamp_min(0.0)  # (B, 2): soft winner and runner-up
     gate[:, 0] += 1e-12  # a three-way tie (y_(1) = y_(3)) keeps the winner's neighbourhood in
     top = indices[:, :2]
-    # Σ_r g_r [j ∈ N(i_r)], then the nodes themselves (a 0/1 times g is exact, so the sum is the one of
-    # the (B, 2, N) product summed over its middle dimension)
-    adj = adjacency.to(y.dtype)
-    member = adj[top[:, 0]].mul_(gate[:, :1])
-    if top.shape[1] > 1:
+    if native.weights_available(y, top):  # the same numbers in one pass
+        alpha = native.smooth_weights(y, gate, top, adjacency)
+    else:
+        # Σ_r g_r [j ∈ N(i_r)], then the nodes themselves (a 0/1 times g is exact, so the sum is the one of
+        # the (B, 2, N) product summed over its middle dimension)
+        adj = adjacency.to(y.dtype)
+        member = adj[top[:, 0]].mul_(gate[:, :1])
         member.addcmul_(adj[top[:, 1]], gate[:, 1:2])
-    member.scatter_add_(1, top, gate)  # (B, N)
-    alpha = y.mul_(member)
+        member.scatter_add_(1, top, gate)  # (B, N)
+        alpha = y.mul_(member)
     alpha = alpha.div_(alpha.sum(-1, keepdim=True))  # > 0: the winner is in its own neighbourhood
     m, d = theta.shape[1], theta.shape[2]
     return (alpha @ theta.reshape(big_n, m * d)).reshape(-1, m, d)
