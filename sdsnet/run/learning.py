@@ -26,7 +26,7 @@ from sdsnet.run.builders import build_controller
 from sdsnet.run.context import stream_generator
 from sdsnet.sim.compiled import compile_context, compiled, use_compiled
 from sdsnet.sim.rollout import columns, columns_state
-from sdsnet.sim.step import learning_interval, learning_interval_compiled_plant
+from sdsnet.sim.step import learning_interval, plant_interval
 
 PAIR_STATES = ("start", "midpoint", "end")
 
@@ -242,7 +242,7 @@ class OnlineLearner:
             if network.compilable_update:  # and the network's guarded update
                 update = functools.partial(compiled(type(network).update_tensors), network)
         elif self.compiled:  # a growing network: its act and update eager, the plant's substeps compiled
-            fast, layout = learning_interval_compiled_plant, columns
+            fast, layout = functools.partial(learning_interval, plant_step=compiled(plant_interval)), columns
         if self.compiled:  # every (B, k) tensor the kernel reads, column-major (see sdsnet.sim.rollout.columns)
             q, q_star = columns(q), columns(q_star)
             noise = noise.transpose(1, 2).contiguous().transpose(1, 2)

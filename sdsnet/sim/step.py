@@ -30,6 +30,7 @@ def learning_interval(
     integrator: str,
     control_dt: float,
     layout: Callable[[Tensor], Tensor] | None = None,
+    plant_step: Callable[..., tuple[Tensor, Tensor, Tensor, Tensor]] | None = None,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Act (SDS, or the ``held`` babbling action), add exploration noise, clip, integrate one interval.
 
@@ -39,35 +40,15 @@ def learning_interval(
     interval ``(B, n)``, ``ok: (B,)`` the elements whose pair is valid (active, finite action, still in
     the domain) and the measured response ``(q_next − q)/Δt_c: (B, n)``. ``layout`` (optional) is
     applied to the returned ``(B, k)`` tensors (the compiled path keeps them column-major).
+    ``plant_step`` (optional) replaces ``plant_interval`` for the plant's half, given ``u`` in ``layout``:
+    the online loop passes a compiled ``plant_interval`` for a growing network, whose act stays eager
+    (a compiled act would be rebuilt after every growth).
     """
     u = held if held is not None else controller.act(q, q_star, active=active)
-    return plant_interval(plant, q, u, active, noise, exploration, dt, n_sub, integrator, control_dt, layout)
-
-
-def learning_interval_compiled_plant(
-    plant: ControlAffinePlant,
-    controller: Controller,
-    q: Tensor,
-    q_star: Tensor,
-    active: Tensor,
-    held: Tensor | None,
-    noise: Tensor,
-    exploration: float,
-    dt: float,
-    n_sub: int,
-    integrator: str,
-    control_dt: float,
-    layout: Callable[[Tensor], Tensor] | None = None,
-) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """``learning_interval`` with the controller's act eager and only ``plant_interval`` compiled (same
-    arguments and returns): for a network whose tensors change shape while it learns (the PDA map,
-    LWPR), whose compiled act would recompile after every growth."""
-    from sdsnet.sim.compiled import compiled
-
-    u = held if held is not None else controller.act(q, q_star, active=active)
-    if layout is not None:
-        u = layout(u)
-    return compiled(plant_interval)(plant, q, u, active, noise, exploration, dt, n_sub, integrator, control_dt, layout)
+    if plant_step is None:
+        return plant_interval(plant, q, u, active, noise, exploration, dt, n_sub, integrator, control_dt, layout)
+    u = u if layout is None else layout(u)
+    return plant_step(plant, q, u, active, noise, exploration, dt, n_sub, integrator, control_dt, layout)
 
 
 def plant_interval(
