@@ -129,10 +129,14 @@ def squared_distances(x: Tensor, prototypes: Tensor) -> Tensor:
     return torch.cat([_squared_distances(x[k : k + chunk], prototypes) for k in range(0, x.shape[0], chunk)])
 
 
-def rank_weights(eps: Tensor, lam: Tensor, count: int) -> Tensor:
-    """``ε_k exp(−r/λ_k)`` (the exponent floored at −700) for the ranks ``r = 0 … count−1``: ``(K, count)``."""
+def rank_weights(eps: Tensor, lam: Tensor, count: int, valid: Tensor | None = None) -> Tensor:
+    """``ε_k exp(−r/λ_k)`` (the exponent floored at −700) for the ranks ``r = 0 … count−1``: ``(K, count)``;
+    0 for the samples where ``valid: (K,)`` is false (the weights times ``valid``: the same numbers)."""
     ranks = torch.arange(count, dtype=eps.dtype, device=eps.device)
-    return eps[:, None] * torch.exp(torch.clamp(ranks[None, :] * (-1.0 / lam[:, None]), min=-700.0))
+    if valid is not None:  # exp(·) ε v = (ε exp(·)) v: a product of two factors, one of them 0 or 1
+        eps = eps * valid.to(eps.dtype)
+    out = torch.mul(ranks[None, :], (-1.0 / lam)[:, None])
+    return out.clamp_(min=-700.0).exp_().mul_(eps[:, None])
 
 
 def rank_one_bound(x: Tensor, valid: Tensor, eps: Tensor, lam: Tensor) -> Tensor:
@@ -176,7 +180,7 @@ def neural_gas(w: Tensor, x: Tensor, valid: Tensor, eps: Tensor, lam: Tensor) ->
             return best, winner, runner_up
         w.copy_(start)
     big_n = w.shape[0]
-    weights = rank_weights(eps, lam, big_n).to(w.dtype) * valid[:, None].to(w.dtype)
+    weights = rank_weights(eps, lam, big_n, valid).to(w.dtype)
     if x.shape[0] and native.available(w, x):  # the same loop in C (bit for bit, ~8× faster)
         return native.neural_gas(w, x, weights)
     weights = weights.unsqueeze(-1).unbind(0)
