@@ -424,10 +424,11 @@ class PDAMap(PlanningMixin, LearnedInverse):
         The blend depends on the state only, and per control step the map is read at one state three
         times (the controller's ``p(q, v_des)`` and ``p(q, q̂̇)``, then the loss of the pairs learnt
         there), so the last blend is kept (on the CPU, eagerly, without autograd) and reused while ``q``,
-        ``Θ``, the prototypes and the GCs are what it was made from; with ``rows`` (bool ``(B,)``) only those
-        rows of ``q`` must match (the others are zero). The same numbers as computing it again."""
-        made_of = (theta, self.prototypes, self.adjacency)
-        versions = (self.prototypes._version, self.adjacency._version, self._width())
+        ``Θ``, the prototypes, the GCs and the region are what it was made from; with ``rows`` (bool ``(B,)``)
+        only those rows of ``q`` must match (the others are zero). The same numbers as computing it again.
+        On the CPU the distances, the three nearest nodes and the weights come from ``native``'s kernels."""
+        made_of = (theta, self.prototypes, self.adjacency, self.region_low, self.region_high)
+        versions = (*(t._version for t in made_of[1:]), self._width())
         caching = q.device.type == "cpu" and not q.requires_grad and not torch.compiler.is_compiling()
         cache = self._blend if caching else None
         if (

@@ -1,19 +1,30 @@
-"""A native kernel for neural gas's sample-by-sample loop (``gdl.neural_gas``) on the CPU.
+"""Native (C) kernels for the PDA map's per-sample loops and its (B, N) passes, on the CPU.
 
 While the neighbourhood range λ is large every node moves towards every sample by a rank-dependent
-step, so sample ``k + 1`` sees the prototypes sample ``k`` left: the loop cannot be batched, and in
-torch each sample costs half a dozen tiny ops (a sort among them), ~40 µs, most of it dispatch. Here
-the same loop runs in C: the same float64 operations in the same order (``diff = x_k − w``, the
-squared distance summed one coordinate after another as torch does for ``n ≤ 4``, a stable ranking
-(a bucket sort),
-``w ← w + h ⊙ diff``; no FMA contraction), so the prototypes and the returned winners are bit for
-bit those of the torch loop, at ~5 µs a sample.
+step, so sample ``k + 1`` sees the prototypes sample ``k`` left: neural gas (``gdl.neural_gas``) cannot
+be batched, and in torch each sample costs half a dozen tiny ops (a sort among them), ~40 µs, most of
+it dispatch. The kernels here run such loops, and a few batched passes that torch spreads over a dozen
+ops, in C with the same float64 operations in the same order (no FMA contraction, sums one term after
+another as torch adds them), so every number is bit for bit the torch path's:
 
-The C source below is compiled once with the system's C compiler (``$CC`` or ``cc``, well under a
-second) into a cache folder (``$SDSNET_CACHE_DIR``, else ``$XDG_CACHE_HOME/sdsnet`` or
-``~/.cache/sdsnet``) and loaded with ``ctypes``. Without a compiler, or where ``available`` says no
-(not the CPU, not float64, ``n > 4``, under ``torch.compile``), ``gdl.neural_gas`` runs its torch loop;
-``ENABLED = False`` (or ``SDSNET_NATIVE=0``) forces that everywhere.
+* ``neural_gas``: the sample-by-sample loop (``diff = x_k − w``, the squared distance summed one
+  coordinate after another as torch does for ``n ≤ 4``, a stable ranking by a bucket sort,
+  ``w ← w + h ⊙ diff``); ranks whose step rounds away on every coordinate (once λ has annealed, all
+  but the first few) are neither ranked nor applied — ~1-5 µs a sample;
+* ``connect_winners``: competitive Hebbian learning with ageing, one sample after another
+  (``graph.connect_winners_batch``'s result), with what it overwrote kept for the guard;
+* ``nearest``: squared distances with the nearest nodes (``argmin`` passes), optionally the smooth
+  read-out's exponent; ``smooth_weights``: its gated neighbourhood weights;
+* ``best_edge``: each pair's best-aligned edge of its winner (``hebbian.associate_edges``);
+* ``running_mean``: the Hebbian running means (``hebbian.running_mean``, sums in sample order as
+  ``index_add_`` adds them).
+
+The C source below is compiled once with the system's C compiler (``$CC`` or ``cc``, ~0.2 s) into a
+cache folder (``$SDSNET_CACHE_DIR``, else ``$XDG_CACHE_HOME/sdsnet`` or ``~/.cache/sdsnet``) and loaded
+with ``ctypes``. Without a compiler, or where the ``*available`` checks say no (not the CPU, not
+float64, ``n > 4``, autograd, under ``torch.compile``), the callers run their torch code;
+``ENABLED = False`` (or ``SDSNET_NATIVE=0``) forces that everywhere. ``tests/test_pda.py`` checks each
+kernel against its torch path.
 """
 
 from __future__ import annotations
