@@ -33,6 +33,7 @@ import ctypes
 import functools
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import sys
@@ -378,7 +379,8 @@ def library() -> ctypes.CDLL | None:
     if sys.platform == "win32" or shutil.which(compiler) is None:
         return None
     flags = ["-O2", "-shared", "-fPIC", "-ffp-contract=off", "-fno-fast-math"]
-    tag = hashlib.sha256(("\0".join([_SOURCE, compiler, *flags])).encode()).hexdigest()[:16]
+    machine = f"{sys.platform}-{platform.machine()}"  # a cache folder may be shared between machines
+    tag = hashlib.sha256(("\0".join([_SOURCE, compiler, machine, *flags])).encode()).hexdigest()[:16]
     for folder in (_cache_dir(), Path(tempfile.gettempdir()) / "sdsnet"):
         path = folder / f"pda_neural_gas_{tag}.so"
         try:
