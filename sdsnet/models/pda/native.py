@@ -221,16 +221,26 @@ void sdsnet_nearest(const double *x, const double *w, int64_t B, int64_t N, int6
         const double *xb = x + b * n;
         double *out = d2 ? d2 + b * N : row;
         int finite = 1;
-        for (int64_t i = 0; i < N; i++) {
-            double s = 0.0;
-            for (int64_t c = 0; c < n; c++) {
-                double t = xb[c] - w[i * n + c];
-                double t2 = t * t;
-                s = c == 0 ? t2 : s + t2;
+        if (n == 2) { /* the same sums, unrolled */
+            double x0 = xb[0], x1 = xb[1];
+            for (int64_t i = 0; i < N; i++) {
+                double t = x0 - w[2 * i], t2 = x1 - w[2 * i + 1];
+                double s = t * t;
+                double s2 = t2 * t2;
+                out[i] = s + s2;
             }
-            out[i] = s;
-            finite &= s <= 1.7976931348623157e308; /* false for NaN and +inf */
+        } else {
+            for (int64_t i = 0; i < N; i++) {
+                double s = 0.0;
+                for (int64_t c = 0; c < n; c++) {
+                    double t = xb[c] - w[i * n + c];
+                    double t2 = t * t;
+                    s = c == 0 ? t2 : s + t2;
+                }
+                out[i] = s;
+            }
         }
+        for (int64_t i = 0; i < N; i++) finite &= out[i] <= 1.7976931348623157e308; /* false for NaN and +inf */
         int64_t *ib = indices + b * k;
         double *vb = values + b * k;
         if (finite && k <= 3) { /* one pass, the k smallest so far in order (strict <: ties by index) */
