@@ -101,17 +101,34 @@ void sdsnet_neural_gas(double *w, const double *x, const double *g, int64_t N, i
     for (int64_t k = 0; k < K; k++) {
         const double *xk = x + k * n;
         double dmax = 0.0; /* the largest |x_k - w| coordinate (NaN stays NaN) */
-        for (int64_t i = 0; i < N; i++) {
-            double s = 0.0;
-            for (int64_t c = 0; c < n; c++) {
-                double t = xk[c] - w[i * n + c];
-                diff[i * n + c] = t;
-                double a = t < 0 ? -t : t;
-                if (a > dmax || a != a) dmax = a;
-                double t2 = t * t;
-                s = c == 0 ? t2 : s + t2;
+        if (n == 2) { /* the same sums, unrolled */
+            double x0 = xk[0], x1 = xk[1];
+            for (int64_t i = 0; i < N; i++) {
+                double t = x0 - w[2 * i], t2 = x1 - w[2 * i + 1];
+                diff[2 * i] = t;
+                diff[2 * i + 1] = t2;
+                double s = t * t;
+                double s2 = t2 * t2;
+                d[i] = s + s2;
             }
-            d[i] = s;
+        } else {
+            for (int64_t i = 0; i < N; i++) {
+                double s = 0.0;
+                for (int64_t c = 0; c < n; c++) {
+                    double t = xk[c] - w[i * n + c];
+                    diff[i * n + c] = t;
+                    double t2 = t * t;
+                    s = c == 0 ? t2 : s + t2;
+                }
+                d[i] = s;
+            }
+        }
+        for (int64_t e = 0; e < N * n; e++) {
+            double a = diff[e] < 0 ? -diff[e] : diff[e];
+            if (a > dmax || a != a) dmax = a;
+        }
+        for (int64_t i = 0; i < N; i++) {
+            double s = d[i];
             uint64_t bits;
             memcpy(&bits, &s, sizeof bits);
             key[i] = s != s ? UINT64_MAX : (s == 0.0 ? 0 : bits);
