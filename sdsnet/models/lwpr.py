@@ -149,6 +149,26 @@ class LWPRInverse(LearnedInverse):
         mask = torch.eye(d, dtype=torch.bool) if diag_only else torch.ones(d, d, dtype=torch.bool).triu()
         self.register_buffer("_metric_mask", mask, persistent=False)
         self._count = 0  # fields in use, slots [0, count): active.sum(), kept on the host
+        # working memory of the PLS loops, kept between calls: (B, K, m, dim_r) temporaries allocated
+        # afresh cost their page faults, about as much as their arithmetic
+        self._scratch_buffers: dict[str, Tensor] = {}
+        self._scratch_views: dict[str, tuple[tuple[int, ...], Tensor]] = {}  # the last view of each
+
+    def _scratch(self, name: str, *shape: int, like: Tensor) -> Tensor:
+        """A contiguous ``shape`` tensor in working memory kept between calls; its contents are undefined,
+        and it stays valid until the next request for ``name``."""
+        if torch.compiler.is_compiling() or torch.is_grad_enabled() and like.requires_grad:
+            return torch.empty(shape, dtype=like.dtype, device=like.device)
+        last = self._scratch_views.get(name)  # the view given last time, if of the same shape
+        if last is not None and last[0] == shape and last[1].dtype == like.dtype and last[1].device == like.device:
+            return last[1]
+        size = math.prod(shape)
+        buf = self._scratch_buffers.get(name)
+        if buf is None or buf.numel() < size or buf.dtype != like.dtype or buf.device != like.device:
+            buf = self._scratch_buffers[name] = torch.empty(size, dtype=like.dtype, device=like.device)
+        view = buf[:size].view(shape)
+        self._scratch_views[name] = (shape, view)
+        return view
 
     # ----------------------------------------------------------------------------- inputs
     def num_units(self) -> int:
@@ -189,16 +209,19 @@ class LWPRInverse(LearnedInverse):
         z = (x_r - self.mean_x[None, :c]).unsqueeze(2).expand(-1, -1, self.m, -1)  # (B, K, m, dr)
         y = self.beta0[:c].expand(x_r.shape[0], -1, -1)
         outs = [y]
+        work = self._scratch("local_z", *z.shape, like=x_r), self._scratch("local_term", *z.shape, like=x_r)
+        # every projection's direction u_r/‖u_r‖, coefficient β_r (0 where not in use) and loading SZ_r/SS_r
+        u, ss = self.u_proj[:c], self.ss[:c]  # (K, m, R, dr), (K, m, R)
+        direction = u / u.norm(dim=-1, keepdim=True).clamp(min=TINY)
+        on = torch.arange(self.max_proj, device=u.device) < self.n_proj[:c, :, None]  # (K, m, R)
+        beta = torch.where(on, self.sr[:c] / ss, torch.zeros_like(ss))
+        loading = self.sz[:c] / ss[..., None]
         for r in range(self.max_proj):
-            on = r < self.n_proj[:c]  # (K, m)
-            u = self.u_proj[:c, :, r]
-            s = (z * (u / u.norm(dim=-1, keepdim=True).clamp(min=TINY))).sum(-1)  # (B, K, m)
-            ss = self.ss[:c, :, r]
-            beta = torch.where(on, self.sr[:c, :, r] / ss, torch.zeros_like(ss))
-            y = y + beta * s
+            s = _project(z, direction[:, :, r], work[1])  # (B, K, m)
+            y = y + beta[:, :, r] * s
             outs.append(y)
             if r + 1 < self.max_proj:
-                z = z - s[..., None] * (self.sz[:c, :, r] / ss[..., None])
+                z = _deflate(z, s, loading[:, :, r], *work)
         return torch.stack(outs, dim=-1) if upto else y
 
     def forward(self, q: Tensor, qdot: Tensor) -> Tensor:
@@ -301,10 +324,11 @@ class LWPRInverse(LearnedInverse):
         res = y[:, None, :] - beta0[None]  # res_0: (B, K, m)
         lam_j = lam[:, None]
         n_proj, u_all, ss_all, sr_all, sz_all = self.n_proj[:c], self.u_proj[:c], self.ss[:c], self.sr[:c], self.sz[:c]
+        work = self._scratch("regression_z", *z.shape, like=x_r), self._scratch("regression_term", *z.shape, like=x_r)
         for r in range(self.max_proj):
             on = (r < n_proj) & col  # (K, m)
             u = lam_j[..., None] * u_all[:, :, r] + torch.einsum("bk,bkjd,bkj->kjd", weight, z, res)
-            s = (z * (u / u.norm(dim=-1, keepdim=True).clamp(min=TINY))).sum(-1)  # (B, K, m)
+            s = _project(z, u / u.norm(dim=-1, keepdim=True).clamp(min=TINY), work[1])  # (B, K, m)
             ws = weight[..., None] * s
             ss = lam_j * ss_all[:, :, r] + (ws * s).sum(0)
             sr = lam_j * sr_all[:, :, r] + (ws * res).sum(0)
@@ -315,7 +339,7 @@ class LWPRInverse(LearnedInverse):
             sz_all[:, :, r] = torch.where(on[..., None], sz, sz_all[:, :, r])
             if r + 1 < self.max_proj:
                 res = res - s * (sr / ss)
-                z = z - s[..., None] * (sz / ss[..., None])
+                z = _deflate(z, s, sz / ss[..., None], *work)
 
     def _update_projections(self, weight: Tensor, lam: Tensor, touched: Tensor, res_cv: Tensor) -> None:
         """Step 3: accumulate the cross-validation errors; add a projection where the last one still helped."""
@@ -390,3 +414,13 @@ class LWPRInverse(LearnedInverse):
         quad = torch.einsum("bki,kij,bkj->bk", diff, d_q, diff)
         near = torch.exp(-0.5 * quad) * (1.0 - torch.exp(-self.sum_w[:c]))
         return near.sum(-1).clamp(max=1.0)
+
+
+def _project(z: Tensor, direction: Tensor, work: Tensor) -> Tensor:
+    """``s = (z * direction).sum(-1)``: ``(B, K, m)`` from ``z: (B, K, m, dr)``, the product in ``work``."""
+    return torch.mul(z, direction, out=work).sum(-1)
+
+
+def _deflate(z: Tensor, s: Tensor, loading: Tensor, out: Tensor, work: Tensor) -> Tensor:
+    """``z − s[..., None] * loading`` (the next projection's input), in ``out`` (which may be ``z``)."""
+    return torch.sub(z, torch.mul(s[..., None], loading, out=work), out=out)
