@@ -325,14 +325,18 @@ class LWPRInverse(LearnedInverse):
         lam_j = lam[:, None]
         n_proj, u_all, ss_all, sr_all, sz_all = self.n_proj[:c], self.u_proj[:c], self.ss[:c], self.sr[:c], self.sz[:c]
         work = self._scratch("regression_z", *z.shape, like=x_r), self._scratch("regression_term", *z.shape, like=x_r)
+        # the forgotten statistics λ·u_r, λ·SS_r, λ·SR_r, λ·SZ_r of every projection (each column is read
+        # before the loop writes it)
+        old_u, old_ss = lam_j[..., None, None] * u_all, lam_j[..., None] * ss_all
+        old_sr, old_sz = lam_j[..., None] * sr_all, lam_j[..., None, None] * sz_all
         for r in range(self.max_proj):
             on = (r < n_proj) & col  # (K, m)
-            u = lam_j[..., None] * u_all[:, :, r] + torch.einsum("bk,bkjd,bkj->kjd", weight, z, res)
+            u = old_u[:, :, r] + _weighted_moment(weight, z, res, work[1], expanded=r == 0)
             s = _project(z, u / u.norm(dim=-1, keepdim=True).clamp(min=TINY), work[1])  # (B, K, m)
             ws = weight[..., None] * s
-            ss = lam_j * ss_all[:, :, r] + (ws * s).sum(0)
-            sr = lam_j * sr_all[:, :, r] + (ws * res).sum(0)
-            sz = lam_j[..., None] * sz_all[:, :, r] + torch.einsum("bkj,bkjd->kjd", ws, z)
+            ss = old_ss[:, :, r] + (ws * s).sum(0)
+            sr = old_sr[:, :, r] + (ws * res).sum(0)
+            sz = old_sz[:, :, r] + torch.einsum("bkj,bkjd->kjd", ws, z)
             u_all[:, :, r] = torch.where(on[..., None], u, u_all[:, :, r])
             ss_all[:, :, r] = torch.where(on, ss, ss_all[:, :, r])
             sr_all[:, :, r] = torch.where(on, sr, sr_all[:, :, r])
@@ -424,3 +428,20 @@ def _project(z: Tensor, direction: Tensor, work: Tensor) -> Tensor:
 def _deflate(z: Tensor, s: Tensor, loading: Tensor, out: Tensor, work: Tensor) -> Tensor:
     """``z − s[..., None] * loading`` (the next projection's input), in ``out`` (which may be ``z``)."""
     return torch.sub(z, torch.mul(s[..., None], loading, out=work), out=out)
+
+
+def _weighted_moment(weight: Tensor, z: Tensor, res: Tensor, work: Tensor, expanded: bool) -> Tensor:
+    """``einsum("bk,bkjd,bkj->kjd", weight, z, res)``: ``(K, m, dr)``, by the operations that einsum runs
+    (the product w·z, then a batched product over b), the product written in ``work`` (``(B, K, m, dr)``)
+    instead of fresh memory. ``expanded``: ``z`` is the first projection's input, the same for every
+    output (stride 0 over m), for which einsum lays the product out ``(K, m, dr, B)``; otherwise ``z`` is
+    contiguous ``(B, K, m, dr)`` and so is the product."""
+    batch, count, m, dr = z.shape
+    if expanded:
+        prod = work.view(count, m, dr, batch)
+        torch.mul(weight.T[:, None, None, :], z.permute(1, 2, 3, 0), out=prod)
+        left = prod.view(count * m, dr, batch)
+    else:
+        torch.mul(weight[:, :, None, None], z, out=work)
+        left = work.permute(1, 2, 3, 0).reshape(count * m, dr, batch)
+    return torch.bmm(left, res.reshape(batch, count * m).T.unsqueeze(-1)).view(count, m, dr)
