@@ -153,6 +153,7 @@ class LWPRInverse(LearnedInverse):
         # afresh cost their page faults, about as much as their arithmetic
         self._scratch_buffers: dict[str, Tensor] = {}
         self._scratch_views: dict[str, tuple[tuple[int, ...], Tensor]] = {}  # the last view of each
+        self._weight_cache: tuple | None = None  # (x, (centres, metric), w̄), see _normalised_weights
 
     def _scratch(self, name: str, *shape: int, like: Tensor) -> Tensor:
         """A contiguous ``shape`` tensor in working memory kept between calls; its contents are undefined,
@@ -228,8 +229,28 @@ class LWPRInverse(LearnedInverse):
         x, v = self._inputs(q, qdot)
         if self._count == 0:  # no field yet: nothing learnt
             return torch.zeros(q.shape[0], self.m, dtype=q.dtype, device=q.device)
-        weight = torch.softmax(self._log_weights(x), dim=-1)  # w̄_k = w_k / Σ w (never 0/0)
+        weight = self._normalised_weights(x)
         return torch.einsum("bk,bkm->bm", weight, self._local(self._regressors(x, v, self.centres[: self._count])))
+
+    def _normalised_weights(self, x: Tensor) -> Tensor:
+        """``w̄_k = w_k / Σ w``: ``(B, K)`` (a softmax of the log weights: never 0/0).
+
+        On the CPU the last answer is kept with the locations and fields it was found for and given
+        again while they hold the same values (compared in full): the controller asks twice per
+        control step at the same state and the step's loss once more (an affine input's location
+        depends on q only)."""
+        c = self._count
+        cacheable = x.device.type == "cpu" and not torch.compiler.is_compiling()
+        cacheable = cacheable and not (torch.is_grad_enabled() and x.requires_grad)
+        key = (self.centres[:c], self.metric[:c])
+        cache = self._weight_cache if cacheable else None
+        if cache is not None and cache[0].shape == x.shape and cache[1][0].shape[0] == c and torch.equal(cache[0], x):
+            if all(torch.equal(a, b) for a, b in zip(cache[1], key)):
+                return cache[2]
+        weight = torch.softmax(self._log_weights(x), dim=-1)
+        if cacheable:
+            self._weight_cache = (x.detach().clone(), tuple(t.clone() for t in key), weight)
+        return weight
 
     # ----------------------------------------------------------------------------- learning
     def learn(self, q: Tensor, qdot: Tensor, u: Tensor, mask: Tensor | None = None) -> dict[str, Tensor]:
@@ -336,7 +357,7 @@ class LWPRInverse(LearnedInverse):
             ws = weight[..., None] * s
             ss = old_ss[:, :, r] + (ws * s).sum(0)
             sr = old_sr[:, :, r] + (ws * res).sum(0)
-            sz = old_sz[:, :, r] + torch.einsum("bkj,bkjd->kjd", ws, z)
+            sz = old_sz[:, :, r] + (torch.einsum("bkj,bkjd->kjd", ws, z) if r == 0 else _weighted_sum(ws, z))
             u_all[:, :, r] = torch.where(on[..., None], u, u_all[:, :, r])
             ss_all[:, :, r] = torch.where(on, ss, ss_all[:, :, r])
             sr_all[:, :, r] = torch.where(on, sr, sr_all[:, :, r])
@@ -445,3 +466,12 @@ def _weighted_moment(weight: Tensor, z: Tensor, res: Tensor, work: Tensor, expan
         torch.mul(weight[:, :, None, None], z, out=work)
         left = work.permute(1, 2, 3, 0).reshape(count * m, dr, batch)
     return torch.bmm(left, res.reshape(batch, count * m).T.unsqueeze(-1)).view(count, m, dr)
+
+
+def _weighted_sum(ws: Tensor, z: Tensor) -> Tensor:
+    """``einsum("bkj,bkjd->kjd", ws, z)`` for a contiguous ``z: (B, K, m, dr)``: the batched product einsum
+    runs, on the same operand layouts, without einsum's bookkeeping."""
+    batch, count, m, dr = z.shape
+    left = ws.reshape(batch, count * m).T.unsqueeze(1)  # (K·m, 1, B)
+    right = z.permute(1, 2, 0, 3).reshape(count * m, batch, dr)
+    return torch.bmm(left, right).view(count, m, dr)
