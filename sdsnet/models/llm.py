@@ -265,7 +265,8 @@ class LLMInverse(LearnedInverse):
         pull = torch.zeros_like(self.prototypes)  # Σ_b h_rb (x_b − w_r)
         correction = torch.zeros_like(self.theta)  # Σ_b h_rb e_rb z_rbᵀ/‖z_rb‖²
         sq_err = torch.zeros((), dtype=u.dtype, device=u.device)
-        local = self._local_node_major if self._node_major() else self._local_reference
+        differentiable = torch.is_grad_enabled() and (q.requires_grad or qdot.requires_grad or u.requires_grad)
+        local = self._local_node_major if self._node_major() and not differentiable else self._local_reference
         table = self._lattice_table(two_sigma2)
         chunk = max(1, CHUNK_ELEMENTS // count)
         for start in range(0, x.shape[0], chunk):
@@ -302,7 +303,7 @@ class LLMInverse(LearnedInverse):
     # ``(b, N, p)``, as the rules read; the node-major layout, ``(N, p, b)``, builds them from
     # contiguous rows and hands the matrix products operands that give the same sums bit for bit
     # (checked for m ≥ 2: with m = 1 the BLAS takes another path, so the reference runs there).
-    def _node_major(self) -> bool:
+    def _node_major(self) -> bool:  # (its working memory is written with out=, which autograd refuses)
         return self.m >= 2 and self.theta.device.type == "cpu"
 
     def _local_reference(self, xb: Tensor, qdb: Tensor, ub: Tensor, winner: Tensor, h: Tensor) -> tuple:

@@ -155,10 +155,13 @@ class LWPRInverse(LearnedInverse):
         self._scratch_views: dict[str, tuple[tuple[int, ...], Tensor]] = {}  # the last view of each
         self._weight_cache: tuple | None = None  # (x, (centres, metric), w̄), see _normalised_weights
 
-    def _scratch(self, name: str, *shape: int, like: Tensor) -> Tensor:
+    def _scratch(self, name: str, *shape: int, like: Tensor) -> Tensor | None:
         """A contiguous ``shape`` tensor in working memory kept between calls; its contents are undefined,
-        and it stays valid until the next request for ``name``."""
-        if torch.compiler.is_compiling() or torch.is_grad_enabled() and like.requires_grad:
+        and it stays valid until the next request for ``name``. ``None`` where ``like`` needs a gradient
+        (out= cannot be differentiated: then plain temporaries)."""
+        if torch.is_grad_enabled() and like.requires_grad:
+            return None
+        if torch.compiler.is_compiling():
             return torch.empty(shape, dtype=like.dtype, device=like.device)
         last = self._scratch_views.get(name)  # the view given last time, if of the same shape
         if last is not None and last[0] == shape and last[1].dtype == like.dtype and last[1].device == like.device:
@@ -441,22 +444,28 @@ class LWPRInverse(LearnedInverse):
         return near.sum(-1).clamp(max=1.0)
 
 
-def _project(z: Tensor, direction: Tensor, work: Tensor) -> Tensor:
-    """``s = (z * direction).sum(-1)``: ``(B, K, m)`` from ``z: (B, K, m, dr)``, the product in ``work``."""
-    return torch.mul(z, direction, out=work).sum(-1)
+def _project(z: Tensor, direction: Tensor, work: Tensor | None) -> Tensor:
+    """``s = (z * direction).sum(-1)``: ``(B, K, m)`` from ``z: (B, K, m, dr)``, the product in ``work``
+    (``None``: a fresh tensor)."""
+    return (z * direction if work is None else torch.mul(z, direction, out=work)).sum(-1)
 
 
-def _deflate(z: Tensor, s: Tensor, loading: Tensor, out: Tensor, work: Tensor) -> Tensor:
-    """``z − s[..., None] * loading`` (the next projection's input), in ``out`` (which may be ``z``)."""
+def _deflate(z: Tensor, s: Tensor, loading: Tensor, out: Tensor | None, work: Tensor | None) -> Tensor:
+    """``z − s[..., None] * loading`` (the next projection's input), in ``out`` (which may be ``z``;
+    ``None``: fresh tensors)."""
+    if out is None or work is None:
+        return z - s[..., None] * loading
     return torch.sub(z, torch.mul(s[..., None], loading, out=work), out=out)
 
 
-def _weighted_moment(weight: Tensor, z: Tensor, res: Tensor, work: Tensor, expanded: bool) -> Tensor:
+def _weighted_moment(weight: Tensor, z: Tensor, res: Tensor, work: Tensor | None, expanded: bool) -> Tensor:
     """``einsum("bk,bkjd,bkj->kjd", weight, z, res)``: ``(K, m, dr)``, by the operations that einsum runs
     (the product w·z, then a batched product over b), the product written in ``work`` (``(B, K, m, dr)``)
     instead of fresh memory. ``expanded``: ``z`` is the first projection's input, the same for every
     output (stride 0 over m), for which einsum lays the product out ``(K, m, dr, B)``; otherwise ``z`` is
     contiguous ``(B, K, m, dr)`` and so is the product."""
+    if work is None:
+        return torch.einsum("bk,bkjd,bkj->kjd", weight, z, res)
     batch, count, m, dr = z.shape
     if expanded:
         prod = work.view(count, m, dr, batch)
