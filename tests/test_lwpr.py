@@ -154,3 +154,37 @@ def test_bad_hyperparameter_names_the_key(kwargs, key):
     with pytest.raises(ValueError, match=rf"network\.{key}=") as info:
         LWPRInverse(2, 2, [0.05, 0.55], [0.35, 0.95], **kwargs)
     assert "allowed" in str(info.value)
+
+
+# ----------------------------------------------------------------------------- the fast paths' numbers
+def test_weighted_products_are_einsums_bit_for_bit():
+    """The regression's Σ_b w z res and Σ_b ws z run einsum's operations on einsum's layouts."""
+    from sdsnet.models.lwpr import _weighted_moment, _weighted_sum
+
+    gen = torch.Generator().manual_seed(0)
+    for batch, count in ((1, 1), (7, 3), (64, 22), (300, 18)):
+        weight = torch.rand(batch, count, generator=gen, dtype=F64)
+        res = torch.randn(batch, count, 2, generator=gen, dtype=F64)
+        first = torch.randn(batch, count, 8, generator=gen, dtype=F64).unsqueeze(2).expand(-1, -1, 2, -1)
+        later = torch.randn(batch, count, 2, 8, generator=gen, dtype=F64)
+        work = torch.empty(batch, count, 2, 8, dtype=F64)
+        for z, expanded in ((first, True), (later, False)):
+            want = torch.einsum("bk,bkjd,bkj->kjd", weight, z, res)
+            assert torch.equal(_weighted_moment(weight, z, res, work, expanded=expanded), want)
+        assert torch.equal(_weighted_sum(res, later), torch.einsum("bkj,bkjd->kjd", res, later))
+
+
+def test_kept_weights_follow_the_fields():
+    net = LWPRInverse(2, 2, [0.05, 0.55], [0.35, 0.95], init_D=50.0)
+    gen = torch.Generator().manual_seed(3)
+    q = torch.rand(40, 2, generator=gen, dtype=F64) * 0.3 + torch.tensor([0.05, 0.6], dtype=F64)
+    qdot = torch.randn(40, 2, generator=gen, dtype=F64) * 0.05
+    net.update(q, qdot, torch.randn(40, 2, generator=gen, dtype=F64))
+    before = net(q, qdot)  # weights kept for q
+    twin = LWPRInverse(2, 2, [0.05, 0.55], [0.35, 0.95], init_D=50.0)
+    twin.load_state_dict(net.state_dict())
+    with torch.no_grad():
+        net.metric.mul_(3.0)  # in place: the kept weights no longer hold
+        twin.metric.mul_(3.0)
+    assert torch.equal(net(q, qdot), twin(q, qdot))
+    assert not torch.equal(net(q, qdot), before)
