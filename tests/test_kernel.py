@@ -233,6 +233,30 @@ def test_seed_streams_are_derived_and_stable(tmp_path):
     assert derive_seed(3, "other") == derive_seed(3, "other") != derive_seed(4, "other")
 
 
+def test_figure_is_one_render_for_png_and_tensorboard(tmp_path):
+    """ctx.figure: a pyplot figure and a bare ``Figure()`` (no pyplot canvas) both become the PNG and the
+    TensorBoard image, the same pixels (110 dpi)."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from matplotlib.figure import Figure
+    from PIL import Image
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    cfg = compose_cfg(["experiment=fig3", "output.tensorboard=true", "output.figure=true"])
+    ctx = RunContext(cfg, tmp_path)
+    for name, fig in (("pyplot", plt.figure(figsize=(2.0, 1.0))), ("bare", Figure(figsize=(2.0, 1.0)))):
+        fig.add_subplot().plot([0.0, 1.0], [1.0, 0.0])
+        ctx.figure(name, fig)
+        png = np.asarray(Image.open(tmp_path / f"{name}.png"))
+        assert png.shape[:2] == (110, 220)
+    ctx.logger.close()
+    acc = EventAccumulator(str(tmp_path / "tensorboard"), size_guidance={"images": 0})
+    acc.Reload()
+    for name in ("pyplot", "bare"):
+        (event,) = acc.Images(f"figures/{name}")
+        assert (event.width, event.height) == (220, 110)
+
+
 @pytest.fixture(scope="module")
 def learned_checkpoint(tmp_path_factory):
     out = tmp_path_factory.mktemp("learned")

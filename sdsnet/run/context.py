@@ -31,6 +31,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
@@ -124,8 +125,10 @@ class RunContext:
         save = png and bool(self.output.figure)
         if save or self.logger.writer is not None:
             fig.set_dpi(FIGURE_DPI)
-            fig.canvas.draw()
-            image = np.ascontiguousarray(np.asarray(fig.canvas.buffer_rgba())[..., :3])
+            # a Figure made without pyplot has a bare canvas: give it Agg's (as savefig would)
+            canvas = fig.canvas if hasattr(fig.canvas, "buffer_rgba") else FigureCanvasAgg(fig)
+            canvas.draw()
+            image = np.ascontiguousarray(np.asarray(canvas.buffer_rgba())[..., :3])
             self.logger.image(tag or f"figures/{name}", image, step)
             if save:
                 plt.imsave(self._file(f"{name}.png"), image, dpi=FIGURE_DPI)
