@@ -114,7 +114,9 @@ def compile_time(device: str, dtype: str, n: int = 1024) -> dict[str, float]:
     return times
 
 
-def measure_learning(networks: list[str], batches: list[int], device: str, impls: list[str]) -> list[dict]:
+def measure_learning(
+    networks: list[str], batches: list[int], device: str, impls: list[str], seconds: float = 5.0
+) -> list[dict]:
     """Pairs learnt per second per network, batch and implementation (``sdsnet.learnbench``)."""
     from sdsnet.learnbench import learning_throughput
 
@@ -122,7 +124,7 @@ def measure_learning(networks: list[str], batches: list[int], device: str, impls
     for network in networks:
         for batch in batches:
             for impl in impls:
-                row = learning_throughput(network, batch, device=device, compile=impl == "compiled")
+                row = learning_throughput(network, batch, seconds, device=device, compile=impl == "compiled")
                 rows.append({"network": network, "batch": batch, "impl": impl, "pairs_per_s": float(row["pairs_per_s"]),
                              "active_fraction": float(row["active_fraction"])})  # fmt: skip
     return rows
@@ -179,13 +181,22 @@ def _parse() -> argparse.Namespace:
     parser.add_argument("--out", default="bench.json", help="where to write the JSON results")
     parser.add_argument("--learning", nargs="*", default=list(NETWORKS), help="networks whose learning to time")
     parser.add_argument("--learning-batch", type=int, nargs="+", default=[64, 1024], help="learning batch sizes")
+    parser.add_argument("--learning-seconds", type=float, default=5.0, help="timed seconds per learning measurement")
     parser.add_argument("--no-compile-time", action="store_true", help="skip the cold / warm compile probes")
     parser.add_argument("--vector-env", type=int, nargs="*", default=[1, 1024, 16384],
                         help="gymnasium vector-env sizes (extra rl; none: skip)")  # fmt: skip
     parser.add_argument("--probe-compile", type=int, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if args.seconds <= 0 or args.repeats < 1 or min(args.n) < 1 or min(args.learning_batch) < 1:
-        parser.error("--seconds must be > 0, --repeats >= 1, every --n and --learning-batch >= 1")
+    if (
+        args.seconds <= 0
+        or args.learning_seconds <= 0
+        or args.repeats < 1
+        or min(args.n) < 1
+        or min(args.learning_batch) < 1
+    ):
+        parser.error(
+            "--seconds and --learning-seconds must be > 0, --repeats >= 1, every --n and --learning-batch >= 1"
+        )
     if args.vector_env and min(args.vector_env) < 1:
         parser.error(f"--vector-env {min(args.vector_env)}: every size must be >= 1")
     if args.vector_env:
@@ -229,7 +240,11 @@ def main() -> None:
                      "env_steps_per_s": rate, "ratio": rate / baseline}
                 )  # fmt: skip
     compile_s = {} if args.no_compile_time or "compiled" not in args.impl else compile_time(args.device, args.dtype[0])
-    learning = measure_learning(args.learning, args.learning_batch, args.device, args.impl) if args.learning else []
+    learning = (
+        measure_learning(args.learning, args.learning_batch, args.device, args.impl, args.learning_seconds)
+        if args.learning
+        else []
+    )
     vector = measure_vector_env(args.vector_env, args.repeats, args.device) if args.vector_env else []
 
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, episode = {env_steps} env-steps")

@@ -13,8 +13,8 @@ def test_bench_json_has_every_section(tmp_path):
     out = tmp_path / "bench.json"
     cmd = [
         sys.executable, "-m", "sdsnet.bench", "--n", "1", "3", "--dtype", "float64", "--impl", "eager",
-        "--seconds", "1", "--repeats", "1", "--learning", "cmac", "--learning-batch", "4", "--vector-env",
-        "--out", str(out),
+        "--seconds", "1", "--repeats", "1", "--learning", "cmac", "--learning-batch", "4",
+        "--learning-seconds", "0.05", "--vector-env", "--out", str(out),
     ]  # fmt: skip
     subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=300)
     data = json.loads(out.read_text())
