@@ -8,7 +8,10 @@ import math
 import subprocess
 import sys
 
+import pytest
 
+
+@pytest.mark.slow  # a subprocess that imports torch and runs the main job's warm-up: 10-20 s
 def test_bench_json_has_every_section(tmp_path):
     out = tmp_path / "bench.json"
     cmd = [
