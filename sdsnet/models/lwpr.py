@@ -205,10 +205,11 @@ class LWPRInverse(LearnedInverse):
         md = torch.einsum("kij,bkj->bki", self.metric[:c], diff)
         return -0.5 * md.pow(2).sum(-1)
 
-    def _local(self, x_r: Tensor, upto: bool = False) -> Tensor:
+    def _local(self, x_r: Tensor, upto: bool = False, last: bool = False) -> Tensor | tuple[Tensor, Tensor]:
         # x_r: (B, K, dim_r), the regressors of the K fields in use
         """Every field's PLS prediction ``ŷ_k: (B, K, m)``; with ``upto`` the predictions with 0 … max_proj
-        projections (each capped at the field's n_proj): ``(B, K, m, R + 1)``."""
+        projections (each capped at the field's n_proj): ``(B, K, m, R + 1)``, and with ``last`` too the
+        pair ``(that, ŷ_k)``."""
         c = self._count
         z = (x_r - self.mean_x[None, :c]).unsqueeze(2).expand(-1, -1, self.m, -1)  # (B, K, m, dr)
         y = self.beta0[:c].expand(x_r.shape[0], -1, -1)
@@ -226,14 +227,30 @@ class LWPRInverse(LearnedInverse):
             outs.append(y)
             if r + 1 < self.max_proj:
                 z = _deflate(z, s, loading[:, :, r], *work)
-        return torch.stack(outs, dim=-1) if upto else y
+        if not upto:
+            return y
+        return (torch.stack(outs, dim=-1), y) if last else torch.stack(outs, dim=-1)
 
     def forward(self, q: Tensor, qdot: Tensor) -> Tensor:
         x, v = self._inputs(q, qdot)
         if self._count == 0:  # no field yet: nothing learnt
             return torch.zeros(q.shape[0], self.m, dtype=q.dtype, device=q.device)
         weight = self._normalised_weights(x)
-        return torch.einsum("bk,bkm->bm", weight, self._local(self._regressors(x, v, self.centres[: self._count])))
+        return self._blend(weight, self._local(self._regressors(x, v, self.centres[: self._count])))
+
+    @staticmethod
+    def _blend(weight: Tensor, local: Tensor) -> Tensor:
+        """``ŷ = Σ_k w̄_k ŷ_k``: ``(B, m)`` from ``w̄: (B, K)`` and ``ŷ_k: (B, K, m)``."""
+        return torch.einsum("bk,bkm->bm", weight, local)
+
+    def _loss(self, q: Tensor, qdot: Tensor, u: Tensor, valid: Tensor) -> Tensor:
+        """The mean squared error of the prediction over the pairs of ``valid``."""
+        with torch.no_grad():
+            return self._loss_of(self(q, qdot), u, valid)
+
+    def _loss_of(self, prediction: Tensor, u: Tensor, valid: Tensor) -> Tensor:
+        sq = (prediction - u).pow(2).sum(-1)
+        return (sq * valid.to(u.dtype)).sum() / (valid.sum() * self.m)
 
     def _normalised_weights(self, x: Tensor) -> Tensor:
         """``w̄_k = w_k / Σ w``: ``(B, K)`` (a softmax of the log weights: never 0/0).
@@ -270,27 +287,38 @@ class LWPRInverse(LearnedInverse):
 
     def _step(self, q: Tensor, qdot: Tensor, u: Tensor, inside: Tensor, valid: Tensor) -> dict[str, Tensor]:
         """Steps 1–5 of the class docstring on the rows of ``inside`` (indexed out: one host read, so the
-        batch sums are those of a batch holding only them)."""
-        with torch.no_grad():
-            sq = (self(q, qdot) - u).pow(2).sum(-1)
-        loss = (sq * valid.to(u.dtype)).sum() / (valid.sum() * self.m)
+        batch sums are those of a batch holding only them).
+
+        The loss is the error of the prediction before the step. When every pair is inside and no field
+        is created, that prediction is the blend of the fields' predictions the step computes anyway
+        (the same operations on the same values), so it is taken from there instead of predicting twice."""
         for t in (*self._fields(), self.full):
             self.journal(t)
         self.journal_undo(lambda kept: self._sync_count())  # a step taken back: the host count too
         rows = inside.nonzero().squeeze(-1)
+        everything = rows.numel() == q.shape[0]
+        loss = None if everything else self._loss(q, qdot, u, valid)
         if rows.numel() == 0:
             return {"loss": loss}
         x, v = self._inputs(q[rows], qdot[rows])
         y = u[rows]
+        before = self._count
         self._create(x, v, y)
         c = self._count
+        if everything and (c != before or before == 0):  # the prediction of the fields there were before
+            self._count = before  # (a created field takes a slot beyond them and leaves theirs as they were)
+            loss, self._count = self._loss(q, qdot, u, valid), c
         if c == 0:  # every slot refused (max_units = 0 cannot happen; kept for safety)
             return {"loss": loss, "units": torch.zeros((), dtype=u.dtype, device=u.device)}
         weight = self._log_weights(x).exp()
         weight = torch.where(weight > self.w_cutoff, weight, torch.zeros_like(weight))  # (B, K)
         touched = (weight > 0).any(0)  # (K,)
         x_r = self._regressors(x, v, self.centres[:c])
-        res_cv = y[:, None, :, None] - self._local(x_r, upto=True)  # (B, K, m, R+1), before the step
+        local, last = self._local(x_r, upto=True, last=True)  # (B, K, m, R+1), before the step
+        if loss is None:  # every pair inside, no field created: forward's prediction, from the same numbers
+            with torch.no_grad():
+                loss = self._loss_of(self._blend(self._normalised_weights(x), last), u, valid)
+        res_cv = y[:, None, :, None] - local
         lam = torch.where(touched, self.lam[:c], torch.ones_like(self.lam[:c]))
         self._update_regression(x_r, y, weight, lam, touched)
         self._update_projections(weight, lam, touched, res_cv)
