@@ -172,6 +172,8 @@ def test_weighted_products_are_einsums_bit_for_bit():
             want = torch.einsum("bk,bkjd,bkj->kjd", weight, z, res)
             assert torch.equal(_weighted_moment(weight, z, res, work, expanded=expanded), want)
         assert torch.equal(_weighted_sum(res, later), torch.einsum("bkj,bkjd->kjd", res, later))
+        want = torch.einsum("bkj,bkjd->kjd", res, first)
+        assert torch.equal(_weighted_sum(res, first, work, expanded=True), want)
 
 
 def test_kept_weights_follow_the_fields():

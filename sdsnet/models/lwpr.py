@@ -229,7 +229,9 @@ class LWPRInverse(LearnedInverse):
                 z = _deflate(z, s, loading[:, :, r], *work)
         if not upto:
             return y
-        return (torch.stack(outs, dim=-1), y) if last else torch.stack(outs, dim=-1)
+        every = self._scratch("local_every", *y.shape, len(outs), like=x_r)
+        every = torch.stack(outs, dim=-1) if every is None else torch.stack(outs, dim=-1, out=every)
+        return (every, y) if last else every
 
     def forward(self, q: Tensor, qdot: Tensor) -> Tensor:
         x, v = self._inputs(q, qdot)
@@ -388,7 +390,7 @@ class LWPRInverse(LearnedInverse):
             ws = weight[..., None] * s
             ss = old_ss[:, :, r] + (ws * s).sum(0)
             sr = old_sr[:, :, r] + (ws * res).sum(0)
-            sz = old_sz[:, :, r] + (torch.einsum("bkj,bkjd->kjd", ws, z) if r == 0 else _weighted_sum(ws, z))
+            sz = old_sz[:, :, r] + _weighted_sum(ws, z, work[1], expanded=r == 0)
             u_all[:, :, r] = torch.where(on[..., None], u, u_all[:, :, r])
             ss_all[:, :, r] = torch.where(on, ss, ss_all[:, :, r])
             sr_all[:, :, r] = torch.where(on, sr, sr_all[:, :, r])
@@ -505,10 +507,16 @@ def _weighted_moment(weight: Tensor, z: Tensor, res: Tensor, work: Tensor | None
     return torch.bmm(left, res.reshape(batch, count * m).T.unsqueeze(-1)).view(count, m, dr)
 
 
-def _weighted_sum(ws: Tensor, z: Tensor) -> Tensor:
-    """``einsum("bkj,bkjd->kjd", ws, z)`` for a contiguous ``z: (B, K, m, dr)``: the batched product einsum
-    runs, on the same operand layouts, without einsum's bookkeeping."""
+def _weighted_sum(ws: Tensor, z: Tensor, work: Tensor | None = None, expanded: bool = False) -> Tensor:
+    """``einsum("bkj,bkjd->kjd", ws, z)``: the batched product einsum runs, on the same operand layouts,
+    without einsum's bookkeeping. ``z: (B, K, m, dr)`` contiguous, or (``expanded``) the first projection's
+    input (stride 0 over m), which einsum copies ``(K, m, B, dr)``: here into ``work``."""
     batch, count, m, dr = z.shape
+    if expanded and work is None:
+        return torch.einsum("bkj,bkjd->kjd", ws, z)
     left = ws.reshape(batch, count * m).T.unsqueeze(1)  # (K·m, 1, B)
-    right = z.permute(1, 2, 0, 3).reshape(count * m, batch, dr)
+    if expanded:
+        right = work.view(count, m, batch, dr).copy_(z.permute(1, 2, 0, 3)).view(count * m, batch, dr)
+    else:
+        right = z.permute(1, 2, 0, 3).reshape(count * m, batch, dr)
     return torch.bmm(left, right).view(count, m, dr)
