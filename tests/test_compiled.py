@@ -8,6 +8,8 @@ set and the same divergence instants (exact: multiples of Δt_c).
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 from conftest import compose_cfg
@@ -214,7 +216,7 @@ def _learner(network: str, choice: str):  # noqa: ANN202
 
 
 @pytest.mark.slow  # two compiles per network (10-30 s each with a cold Inductor cache)
-@pytest.mark.parametrize("network", ["rbf", "cmac"])
+@pytest.mark.parametrize("network", ["rbf", "cmac", "llm"])
 def test_compiled_learning_step_equals_eager(network):
     """Under sim.compile=true the network's guarded update runs compiled too (``compilable_update``):
     the same pairs and the same learnt network as eager, to rounding (CMAC: bit for bit; the RBF's
@@ -246,7 +248,35 @@ def test_compilable_update_needs_learn_with_a_mask():
     from sdsnet.models.base import LearnedInverse
 
     found = [c for c in vars(models).values() if isinstance(c, type) and issubclass(c, LearnedInverse)]
-    assert {"RBFInverse", "CMACInverse"} <= {c.__name__ for c in found if c.compilable_update}
+    assert {"RBFInverse", "CMACInverse", "LLMInverse"} <= {c.__name__ for c in found if c.compilable_update}
     for cls in found:
         if cls.compilable_update:
             assert "mask" in inspect.signature(cls.learn).parameters, cls.__name__
+
+
+@pytest.mark.slow  # compiles the plant's substeps (10-30 s with a cold Inductor cache)
+@pytest.mark.parametrize("network", ["lwpr", "pda"])
+def test_growing_network_learns_compiled_without_rebuilding_graphs(network):
+    """A growing network (``grows``) under sim.compile=true: its act and update run eagerly and only the
+    plant's substeps compile, so growth rebuilds no graph (one graph per phase, not one per growth).
+    LWPR learns the eager network to rounding; the PDA map's discrete choices (winners, insertions)
+    amplify last-bit differences of the substeps, so only its pairs are counted alike."""
+    torch._dynamo.reset()
+    torch._dynamo.utils.counters.clear()
+    runs = {}
+    for choice in ("false", "true"):
+        learner = _learner(network, choice)
+        assert learner.network.grows and learner.compiled == (choice == "true")
+        rows = [learner.run_episode() for _ in range(learner.s.babble_episodes + 2)]
+        runs[choice] = (learner, rows)
+    (eager, _), (fast, fast_rows) = runs["false"], runs["true"]
+    frames = torch._dynamo.utils.counters["stats"]["unique_graphs"]
+    assert 0 < frames <= 4, f"{frames} graphs compiled"
+    assert all(math.isfinite(row["learn/network_error_rel"]) for row in fast_rows)
+    if network == "lwpr":
+        assert fast.control_steps == eager.control_steps
+        for key, value in eager.network.state_dict().items():
+            other = fast.network.state_dict()[key]
+            assert other.shape == value.shape, key
+            if value.is_floating_point():
+                torch.testing.assert_close(other, value, rtol=1e-9, atol=1e-12, msg=key)

@@ -44,6 +44,8 @@ class LLMInverse(LearnedInverse):
       offsets are of order one).
     """
 
+    compilable_update = True  # fixed-size tensors: update_tensors compiles (sim.compile)
+
     def __init__(
         self,
         n: int,

@@ -85,6 +85,8 @@ class LWPRInverse(LearnedInverse):
     ``init_alpha`` (≥ 0), ``penalty`` (≥ 0).
     """
 
+    grows = True  # receptive fields are added: under sim.compile its act and update stay eager
+
     def __init__(
         self,
         n: int,
