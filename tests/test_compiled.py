@@ -216,7 +216,7 @@ def _learner(network: str, choice: str):  # noqa: ANN202
 
 
 @pytest.mark.slow  # two compiles per network (10-30 s each with a cold Inductor cache)
-@pytest.mark.parametrize("network", ["rbf", "cmac", "llm"])
+@pytest.mark.parametrize("network", ["rbf", "cmac"])
 def test_compiled_learning_step_equals_eager(network):
     """Under sim.compile=true the network's guarded update runs compiled too (``compilable_update``):
     the same pairs and the same learnt network as eager, to rounding (CMAC: bit for bit; the RBF's
@@ -248,7 +248,7 @@ def test_compilable_update_needs_learn_with_a_mask():
     from sdsnet.models.base import LearnedInverse
 
     found = [c for c in vars(models).values() if isinstance(c, type) and issubclass(c, LearnedInverse)]
-    assert {"RBFInverse", "CMACInverse", "LLMInverse"} <= {c.__name__ for c in found if c.compilable_update}
+    assert {"RBFInverse", "CMACInverse"} <= {c.__name__ for c in found if c.compilable_update}
     for cls in found:
         if cls.compilable_update:
             assert "mask" in inspect.signature(cls.learn).parameters, cls.__name__

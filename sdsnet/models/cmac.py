@@ -36,7 +36,11 @@ class CMACInverse(LearnedInverse):
     ``coverage(q)``: the fraction of the C tiles containing ``q`` (q-dimensions only) that have seen data.
     """
 
-    compilable_update = True  # fixed-size tensors: update_tensors compiles (sim.compile)
+    @property
+    def compilable_update(self) -> bool:  # type: ignore[override]
+        """Fixed-size tensors, so ``update_tensors`` compiles (``sim.compile``) — not with ``hashing``, whose
+        small batches sum over ``torch.unique`` cells (a data-dependent count: a graph per count)."""
+        return not self.hashing
 
     def __init__(
         self,

@@ -44,7 +44,8 @@ class LLMInverse(LearnedInverse):
       offsets are of order one).
     """
 
-    compilable_update = True  # fixed-size tensors: update_tensors compiles (sim.compile)
+    # compilable_update stays False: learn indexes the pairs inside the region (a data-dependent row
+    # count), so a compiled update would be rebuilt for every count
 
     def __init__(
         self,
