@@ -10,6 +10,7 @@ from torch import Tensor
 
 from sdsnet.models.base import LearnedInverse, squared_distances
 from sdsnet.models.base import check_hyper as _check
+from sdsnet.models.workspace import Workspace
 
 TOPOLOGIES = ("lattice", "graph")
 CHUNK_ELEMENTS = 1 << 20  # learn() handles (samples × nodes) in chunks of about this many pairs
@@ -118,8 +119,7 @@ class LLMInverse(LearnedInverse):
             self.register_buffer("_lattice_d2_index", index, persistent=False)
         # working memory of learn and forward, kept between calls: (B, N)- and (N, p, B)-sized
         # temporaries allocated afresh cost their page faults, about as much as their arithmetic
-        self._scratch_buffers: dict[str, Tensor] = {}
-        self._scratch_views: dict[str, tuple[tuple[int, ...], Tensor]] = {}  # the last view of each
+        self._workspace = Workspace()
         self._winner_cache: tuple[Tensor, Tensor, Tensor] | None = None  # (x, prototypes, winners), see _winner_of
 
     def num_units(self) -> int:
@@ -155,20 +155,8 @@ class LLMInverse(LearnedInverse):
         return torch.cat(parts, dim=-1)
 
     def _scratch(self, name: str, *shape: int, like: Tensor) -> Tensor:
-        """A contiguous ``shape`` tensor in working memory kept between calls (see ``__init__``); its
-        contents are undefined, and it stays valid until the next request for ``name``."""
-        if torch.compiler.is_compiling():  # traced (a compiled rollout): plain temporaries
-            return torch.empty(shape, dtype=like.dtype, device=like.device)
-        last = self._scratch_views.get(name)  # the view given last time, if of the same shape
-        if last is not None and last[0] == shape and last[1].dtype == like.dtype and last[1].device == like.device:
-            return last[1]
-        size = math.prod(shape)
-        buf = self._scratch_buffers.get(name)
-        if buf is None or buf.numel() < size or buf.dtype != like.dtype or buf.device != like.device:
-            buf = self._scratch_buffers[name] = torch.empty(size, dtype=like.dtype, device=like.device)
-        view = buf[:size].view(shape)
-        self._scratch_views[name] = (shape, view)
-        return view
+        """A contiguous ``shape`` tensor in working memory kept between calls (``base.Workspace``)."""
+        return self._workspace.get(name, shape, like)
 
     def _distances(self, x: Tensor) -> Tensor:
         """``‖x_b − w_r‖²``: ``(B, N)``, the values of ``squared_distances(x, w)`` (for dim ≤ 4 the

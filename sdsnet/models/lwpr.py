@@ -10,6 +10,7 @@ from torch import Tensor
 from sdsnet.models.base import LearnedInverse
 from sdsnet.models.base import check_hyper as _check
 from sdsnet.models.lwpr_settings import check_settings
+from sdsnet.models.workspace import Workspace
 
 TINY = 1e-30  # floor of ‖u_r‖ (a projection that has seen no residual yet predicts nothing)
 TRUST = 2.0  # a field's statistics count (projection added, metric adapted) once their weight ≥ TRUST · dim(x_r)
@@ -153,28 +154,15 @@ class LWPRInverse(LearnedInverse):
         self._count = 0  # fields in use, slots [0, count): active.sum(), kept on the host
         # working memory of the PLS loops, kept between calls: (B, K, m, dim_r) temporaries allocated
         # afresh cost their page faults, about as much as their arithmetic
-        self._scratch_buffers: dict[str, Tensor] = {}
-        self._scratch_views: dict[str, tuple[tuple[int, ...], Tensor]] = {}  # the last view of each
+        self._workspace = Workspace()
         self._weight_cache: tuple | None = None  # (x, (centres, metric), w̄), see _normalised_weights
 
     def _scratch(self, name: str, *shape: int, like: Tensor) -> Tensor | None:
-        """A contiguous ``shape`` tensor in working memory kept between calls; its contents are undefined,
-        and it stays valid until the next request for ``name``. ``None`` where ``like`` needs a gradient
-        (out= cannot be differentiated: then plain temporaries)."""
+        """A contiguous ``shape`` tensor in working memory kept between calls (``base.Workspace``); ``None``
+        where ``like`` needs a gradient (out= cannot be differentiated: then plain temporaries)."""
         if torch.is_grad_enabled() and like.requires_grad:
             return None
-        if torch.compiler.is_compiling():
-            return torch.empty(shape, dtype=like.dtype, device=like.device)
-        last = self._scratch_views.get(name)  # the view given last time, if of the same shape
-        if last is not None and last[0] == shape and last[1].dtype == like.dtype and last[1].device == like.device:
-            return last[1]
-        size = math.prod(shape)
-        buf = self._scratch_buffers.get(name)
-        if buf is None or buf.numel() < size or buf.dtype != like.dtype or buf.device != like.device:
-            buf = self._scratch_buffers[name] = torch.empty(size, dtype=like.dtype, device=like.device)
-        view = buf[:size].view(shape)
-        self._scratch_views[name] = (shape, view)
-        return view
+        return self._workspace.get(name, shape, like)
 
     # ----------------------------------------------------------------------------- inputs
     def num_units(self) -> int:
