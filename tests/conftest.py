@@ -95,6 +95,15 @@ def compose():
     return compose_cfg
 
 
+@pytest.fixture(scope="module")
+def one_thread():
+    """torch on one thread for a module's tests (the tests of exact rounding orders that depend on it)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(autouse=True)
 def _float64_default():
     """Tests build tensors in float64 (the package default dtype); restore the global default after."""

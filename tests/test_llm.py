@@ -17,12 +17,7 @@ from sdsnet.models.llm import LLMInverse
 F64 = torch.float64
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # the bit-for-bit checks hold the 1-thread BLAS path
 
 
 def _batch(gen: torch.Generator, batch: int, n: int, m: int) -> tuple[torch.Tensor, ...]:

@@ -17,12 +17,7 @@ from sdsnet.models.lwpr import LWPRInverse
 F64 = torch.float64
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # the bit-for-bit checks hold the 1-thread BLAS path
 
 
 def _sine_net(**kwargs) -> LWPRInverse:
@@ -159,7 +154,8 @@ def test_bad_hyperparameter_names_the_key(kwargs, key):
 # ----------------------------------------------------------------------------- the fast paths' numbers
 def test_weighted_products_are_einsums_bit_for_bit():
     """The regression's Σ_b w z res and Σ_b ws z run einsum's operations on einsum's layouts."""
-    from sdsnet.models.lwpr import _weighted_moment, _weighted_sum
+    from sdsnet.models.lwpr_pls import weighted_moment as _weighted_moment
+    from sdsnet.models.lwpr_pls import weighted_sum as _weighted_sum
 
     gen = torch.Generator().manual_seed(0)
     for batch, count in ((1, 1), (7, 3), (64, 22), (300, 18)):

@@ -9,16 +9,14 @@ from torch import Tensor
 
 from sdsnet.models.base import LearnedInverse
 from sdsnet.models.base import check_hyper as _check
+from sdsnet.models.lwpr_pls import TINY, PLSUpdates, deflate, project
 from sdsnet.models.lwpr_settings import check_settings
 from sdsnet.models.workspace import Workspace
 
-TINY = 1e-30  # floor of ‖u_r‖ (a projection that has seen no residual yet predicts nothing)
-TRUST = 2.0  # a field's statistics count (projection added, metric adapted) once their weight ≥ TRUST · dim(x_r)
 LOCAL_KINDS = ("bilinear", "linear")  # affine input: P_k(q) linear in q per field, or constant
-MAX_METRIC_STEP = 0.1  # one learn call changes an entry of M_k by at most this share of M_k's mean diagonal
 
 
-class LWPRInverse(LearnedInverse):
+class LWPRInverse(PLSUpdates, LearnedInverse):
     """LWPR: Gaussian receptive fields, each with an incremental PLS regression (SPEC §4.6).
 
     Field k has a centre ``c_k`` and a metric ``D_k = M_kᵀ M_k`` over the weighting input ``x``;
@@ -212,11 +210,11 @@ class LWPRInverse(LearnedInverse):
         beta = torch.where(on, self.sr[:c] / ss, torch.zeros_like(ss))
         loading = self.sz[:c] / ss[..., None]
         for r in range(self.max_proj):
-            s = _project(z, direction[:, :, r], work[1])  # (B, K, m)
+            s = project(z, direction[:, :, r], work[1])  # (B, K, m)
             y = y + beta[:, :, r] * s
             outs.append(y)
             if r + 1 < self.max_proj:
-                z = _deflate(z, s, loading[:, :, r], *work)
+                z = deflate(z, s, loading[:, :, r], *work)
         if not upto:
             return y
         every = self._scratch("local_every", *y.shape, len(outs), like=x_r)
@@ -352,82 +350,6 @@ class LWPRInverse(LearnedInverse):
             weight[:, k] = self._log_weights(x)[:, k].exp()
             need = need & (weight[:, k] < self.w_gen)
 
-    def _update_regression(self, x_r: Tensor, y: Tensor, weight: Tensor, lam: Tensor, touched: Tensor) -> None:
-        """Step 2: W, x̄, β0 and the PLS statistics u_r, SS_r, SR_r, SZ_r of every projection in use."""
-        c = self._count
-        sum_w, mean_x, beta0 = self.sum_w[:c], self.mean_x[:c], self.beta0[:c]
-        kept = lam * sum_w  # λ W_old
-        total = kept + weight.sum(0)
-        denom = total.clamp(min=TINY)[:, None]
-        col = touched[:, None]
-        sum_x = torch.einsum("bk,bkd->kd", weight, x_r)
-        mean_x.copy_(torch.where(col, (kept[:, None] * mean_x + sum_x) / denom, mean_x))
-        beta0.copy_(torch.where(col, (kept[:, None] * beta0 + weight.T @ y) / denom, beta0))
-        sum_w.copy_(torch.where(touched, total, sum_w))
-        z = (x_r - mean_x[None]).unsqueeze(2).expand(-1, -1, self.m, -1)  # z_1: (B, K, m, dr)
-        res = y[:, None, :] - beta0[None]  # res_0: (B, K, m)
-        lam_j = lam[:, None]
-        n_proj, u_all, ss_all, sr_all, sz_all = self.n_proj[:c], self.u_proj[:c], self.ss[:c], self.sr[:c], self.sz[:c]
-        work = self._scratch("regression_z", *z.shape, like=x_r), self._scratch("regression_term", *z.shape, like=x_r)
-        # the forgotten statistics λ·u_r, λ·SS_r, λ·SR_r, λ·SZ_r of every projection (each column is read
-        # before the loop writes it)
-        old_u, old_ss = lam_j[..., None, None] * u_all, lam_j[..., None] * ss_all
-        old_sr, old_sz = lam_j[..., None] * sr_all, lam_j[..., None, None] * sz_all
-        for r in range(self.max_proj):
-            on = (r < n_proj) & col  # (K, m)
-            u = old_u[:, :, r] + _weighted_moment(weight, z, res, work[1], expanded=r == 0)
-            s = _project(z, u / u.norm(dim=-1, keepdim=True).clamp(min=TINY), work[1])  # (B, K, m)
-            ws = weight[..., None] * s
-            ss = old_ss[:, :, r] + (ws * s).sum(0)
-            sr = old_sr[:, :, r] + (ws * res).sum(0)
-            sz = old_sz[:, :, r] + _weighted_sum(ws, z, work[1], expanded=r == 0)
-            u_all[:, :, r] = torch.where(on[..., None], u, u_all[:, :, r])
-            ss_all[:, :, r] = torch.where(on, ss, ss_all[:, :, r])
-            sr_all[:, :, r] = torch.where(on, sr, sr_all[:, :, r])
-            sz_all[:, :, r] = torch.where(on[..., None], sz, sz_all[:, :, r])
-            if r + 1 < self.max_proj:
-                res = res - s * (sr / ss)
-                z = _deflate(z, s, sz / ss[..., None], *work)
-
-    def _update_projections(self, weight: Tensor, lam: Tensor, touched: Tensor, res_cv: Tensor) -> None:
-        """Step 3: accumulate the cross-validation errors; add a projection where the last one still helped."""
-        c = self._count
-        sse, sw, n_proj = self.sse_cv[:c], self.sw_cv[:c], self.n_proj[:c]
-        lam_j = lam[:, None, None]
-        sse.copy_(lam_j * sse + torch.einsum("bk,bkjr->kjr", weight, res_cv.pow(2)))
-        sw.copy_(lam_j * sw + weight.sum(0)[:, None, None])
-        last = n_proj.unsqueeze(-1)  # R: (K, m, 1), ≥ 1
-        mse = sse / sw.clamp(min=TINY)
-        mse_r = mse.gather(-1, last).squeeze(-1)
-        mse_prev = mse.gather(-1, last - 1).squeeze(-1)
-        trusted = sw.gather(-1, last).squeeze(-1) >= TRUST * self.dim_r
-        add = touched[:, None] & trusted & (n_proj < self.max_proj) & (mse_r < self.add_threshold * mse_prev)
-        n_proj.add_(add.to(n_proj.dtype))
-        # the errors of R and R + 1 projections compared over the same pairs: start afresh where one was added
-        sse.masked_fill_(add[..., None], 0.0)
-        sw.masked_fill_(add[..., None], 0.0)
-
-    def _update_metric(self, x: Tensor, weight: Tensor, touched: Tensor, res_cv: Tensor) -> None:
-        """Step 4: one gradient step on M_k of log J_err + (penalty/dim) Σ D_ij², J_err = Σ_b w e_cv²/Σ_b w."""
-        c = self._count
-        metric = self.metric[:c]
-        idx = self.n_proj[None, :c, :, None].expand(x.shape[0], -1, -1, 1)
-        e2 = res_cv.gather(-1, idx).squeeze(-1).pow(2).sum(-1)  # (B, K): e_cv² with each field's projections
-        batch_w = weight.sum(0).clamp(min=TINY)  # (K,)
-        j_err = (weight * e2).sum(0) / batch_w  # the batch's weighted mean e_cv²
-        diff = x[:, None, :] - self.centres[None, :c]  # (B, K, d)
-        md = torch.einsum("kij,bkj->bki", metric, diff)
-        coef = weight * (e2 - j_err)  # (B, K)
-        scale = (batch_w * j_err).clamp(min=TINY)[:, None, None]
-        grad = -torch.einsum("bk,bki,bkj->kij", coef, md, diff) / scale  # ∂ log J_err / ∂M
-        d_mat = metric.transpose(1, 2) @ metric
-        grad = grad + (4.0 * self.penalty / self.dim) * (metric @ d_mat)
-        bound = MAX_METRIC_STEP * metric.diagonal(dim1=1, dim2=2).abs().mean(-1)[:, None, None]
-        step = torch.maximum(torch.minimum(-self.init_alpha * grad, bound), -bound)
-        adapt = touched & (self.sum_w[:c] >= TRUST * self.dim_r)
-        step = torch.where(adapt[:, None, None] & self._metric_mask, step, torch.zeros_like(step))
-        metric.add_(step)
-
     def _prune(self, x: Tensor) -> None:
         """Step 5: of two fields both weighing a pair by more than ``w_prune``, remove the narrower (at most one
         per call; the last field moves into its slot, so the fields in use stay ``[0, num_units())``)."""
@@ -462,51 +384,3 @@ class LWPRInverse(LearnedInverse):
         quad = torch.einsum("bki,kij,bkj->bk", diff, d_q, diff)
         near = torch.exp(-0.5 * quad) * (1.0 - torch.exp(-self.sum_w[:c]))
         return near.sum(-1).clamp(max=1.0)
-
-
-def _project(z: Tensor, direction: Tensor, work: Tensor | None) -> Tensor:
-    """``s = (z * direction).sum(-1)``: ``(B, K, m)`` from ``z: (B, K, m, dr)``, the product in ``work``
-    (``None``: a fresh tensor)."""
-    return (z * direction if work is None else torch.mul(z, direction, out=work)).sum(-1)
-
-
-def _deflate(z: Tensor, s: Tensor, loading: Tensor, out: Tensor | None, work: Tensor | None) -> Tensor:
-    """``z − s[..., None] * loading`` (the next projection's input), in ``out`` (which may be ``z``;
-    ``None``: fresh tensors)."""
-    if out is None or work is None:
-        return z - s[..., None] * loading
-    return torch.sub(z, torch.mul(s[..., None], loading, out=work), out=out)
-
-
-def _weighted_moment(weight: Tensor, z: Tensor, res: Tensor, work: Tensor | None, expanded: bool) -> Tensor:
-    """``einsum("bk,bkjd,bkj->kjd", weight, z, res)``: ``(K, m, dr)``, by the operations that einsum runs
-    (the product w·z, then a batched product over b), the product written in ``work`` (``(B, K, m, dr)``)
-    instead of fresh memory. ``expanded``: ``z`` is the first projection's input, the same for every
-    output (stride 0 over m), for which einsum lays the product out ``(K, m, dr, B)``; otherwise ``z`` is
-    contiguous ``(B, K, m, dr)`` and so is the product."""
-    if work is None:
-        return torch.einsum("bk,bkjd,bkj->kjd", weight, z, res)
-    batch, count, m, dr = z.shape
-    if expanded:
-        prod = work.view(count, m, dr, batch)
-        torch.mul(weight.T[:, None, None, :], z.permute(1, 2, 3, 0), out=prod)
-        left = prod.view(count * m, dr, batch)
-    else:
-        torch.mul(weight[:, :, None, None], z, out=work)
-        left = work.permute(1, 2, 3, 0).reshape(count * m, dr, batch)
-    return torch.bmm(left, res.reshape(batch, count * m).T.unsqueeze(-1)).view(count, m, dr)
-
-
-def _weighted_sum(ws: Tensor, z: Tensor, work: Tensor | None = None, expanded: bool = False) -> Tensor:
-    """``einsum("bkj,bkjd->kjd", ws, z)``: the batched product einsum runs, on the same operand layouts,
-    without einsum's bookkeeping. ``z: (B, K, m, dr)`` contiguous, or (``expanded``) the first projection's
-    input (stride 0 over m), which einsum copies ``(K, m, B, dr)``: here into ``work``."""
-    batch, count, m, dr = z.shape
-    if expanded and work is None:
-        return torch.einsum("bkj,bkjd->kjd", ws, z)
-    left = ws.reshape(batch, count * m).T.unsqueeze(1)  # (K·m, 1, B)
-    if expanded:
-        right = work.view(count, m, batch, dr).copy_(z.permute(1, 2, 0, 3)).view(count * m, batch, dr)
-    else:
-        right = z.permute(1, 2, 0, 3).reshape(count * m, batch, dr)
-    return torch.bmm(left, right).view(count, m, dr)
