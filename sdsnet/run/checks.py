@@ -51,3 +51,17 @@ def is_subclass_path(target: object, base: type) -> bool:
     except Exception:  # noqa: BLE001 - hydra raises several types for a bad path
         return False
     return isinstance(cls, type) and issubclass(cls, base)
+
+
+def check_positive(key: str, value: object, high: float = math.inf) -> float:
+    """``value`` (the plain value at ``experiment.<key>``) as a float in (0, high]; else ``ValueError``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value <= high:
+        raise ValueError(f"experiment.{key}={value!r} must be a number in (0, {high}]")
+    return float(value)
+
+
+def check_pair(key: str, value: object) -> list[float]:
+    """``value`` (the plain value at ``experiment.<key>``) as a list of 2 floats; else ``ValueError``."""
+    if not isinstance(value, (list, tuple)) or len(value) != 2 or not all(isinstance(v, (int, float)) for v in value):
+        raise ValueError(f"experiment.{key}={value!r} must be a list of 2 numbers")
+    return [float(v) for v in value]

@@ -52,6 +52,8 @@ from sdsnet.perturbations.mismatch import ParameterMismatch, Perturbation
 from sdsnet.plants.base import ControlAffinePlant
 from sdsnet.plants.linear import LinearPlant
 from sdsnet.run.builders import build_plant, instantiate_checked, is_learned, make_network, runtime
+from sdsnet.run.checks import check_pair as _pair
+from sdsnet.run.checks import check_positive as _positive
 from sdsnet.run.checks import is_subclass_path
 from sdsnet.run.config import group_config
 from sdsnet.run.context import RunContext
@@ -110,18 +112,6 @@ class UUBConfig:
     learn: LearnSpec = field(default_factory=LearnSpec)
     checkpoints: dict[str, Optional[str]] = field(default_factory=dict)  # noqa: UP007, UP045 - network -> PATH
     smoke: dict[str, Any] = field(default_factory=dict)  # the tiny budget is in conf/experiment/uub.yaml
-
-
-def _positive(key: str, value: object, high: float = math.inf) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value <= high:
-        raise ValueError(f"experiment.{key}={value!r} must be a number in (0, {high}]")
-    return float(value)
-
-
-def _pair(key: str, value: object) -> list[float]:
-    if not isinstance(value, (list, tuple)) or len(value) != 2 or not all(isinstance(v, (int, float)) for v in value):
-        raise ValueError(f"experiment.{key}={value!r} must be a list of 2 numbers")
-    return [float(v) for v in value]
 
 
 @dataclass
