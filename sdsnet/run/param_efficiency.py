@@ -42,20 +42,21 @@ from sdsnet.run.builders import (
     Setup,
     build,
     build_plant,
-    is_learned,
     make_protocol,
     parse_cases,
     runtime,
     simulate,
 )
 from sdsnet.run.checks import is_subclass_path
-from sdsnet.run.config import group_config
 from sdsnet.run.context import RunContext
 from sdsnet.run.experiment import Experiment, explicit_overrides
 from sdsnet.run.learn_compare import check_seeds
 from sdsnet.run.learning import TrainSettings
 from sdsnet.run.metrics import clean_float
 from sdsnet.run.online import Learn, LearnConfig
+from sdsnet.run.param_efficiency_sweep import Size, network_config
+from sdsnet.run.param_efficiency_sweep import number as _number
+from sdsnet.run.param_efficiency_sweep import precisions as _precisions
 
 log = logging.getLogger("sdsnet")
 
@@ -110,46 +111,6 @@ class ParamEfficiencyConfig(LearnConfig):
     reference: ReferenceSpec = field(default_factory=ReferenceSpec)
     sweep: dict[str, SweepSpec] = field(default_factory=dict)
     smoke: dict[str, Any] = field(default_factory=dict)  # the tiny budget is in conf/experiment/param_efficiency.yaml
-
-
-def _number(key: str, value: object, low: float = 0.0, strict: bool = True) -> float:
-    return report.check_number(f"experiment.{key}", value, low, strict)
-
-
-def _precisions(key: str, raw: object) -> list[float]:
-    values = list(raw) if isinstance(raw, (list, tuple)) else None
-    if not values:
-        raise ValueError(f"experiment.{key}={raw!r} must be a non-empty list of numbers > 0 (RMS error, %)")
-    return [_number(key, v) for v in values]
-
-
-def network_config(name: str, spec: dict, value: object) -> DictConfig:
-    """``conf/network/<name>.yaml`` with ``spec["key"]=value`` and ``spec["overrides"]`` applied."""
-    try:
-        cfg = group_config("network", name)
-    except ValueError as exc:
-        raise ValueError(f"experiment.sweep.{name}: {exc}") from exc
-    if not is_learned(cfg):
-        raise ValueError(f"experiment.sweep.{name}: network={name} has nothing to learn; use a learnt network")
-    for k in [spec["key"], *(spec.get("overrides") or {}), *([spec["anneal_key"]] if spec.get("anneal_key") else [])]:
-        if k not in cfg:
-            raise ValueError(f"experiment.sweep.{name}: {k!r} is not a key of network={name}; keys: {sorted(cfg)}")
-    cfg[spec["key"]] = value
-    for k, v in (spec.get("overrides") or {}).items():
-        cfg[k] = v
-    return cfg
-
-
-@dataclass
-class Size:
-    """One size of the sweep: its network and value, its units and budget (from the first seed's build)."""
-
-    network: str
-    value: object
-    spec: dict
-    grows: bool  # units added on demand (the budget is set after babbling)
-    units: int  # at construction (0 for a network that grows)
-    episodes: int  # the budget (the floor for a network that grows)
 
 
 class ParamEfficiency(Experiment):
