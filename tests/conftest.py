@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 from pathlib import Path
@@ -53,10 +54,18 @@ def compose_cfg(
     test passes to ``train`` / ``evaluate``), as the command line would do.
     """
     ov = quiet(overrides, outputs=outputs)
-    if tmp_path is not None:
-        ov.append(f"hydra.run.dir={tmp_path}")
-    with hydra.initialize_config_module(config_module="sdsnet.conf", version_base="1.3"):
-        return hydra.compose(config_name, overrides=ov)
+    key = (config_name, tuple(ov))  # hydra.run.dir is not part of the composed config (no hydra node)
+    if key not in _COMPOSED:
+        if tmp_path is not None:
+            ov.append(f"hydra.run.dir={tmp_path}")
+        with hydra.initialize_config_module(config_module="sdsnet.conf", version_base="1.3"):
+            _COMPOSED[key] = hydra.compose(config_name, overrides=ov)
+    return copy.deepcopy(_COMPOSED[key])
+
+
+# compose_cfg's results by (config name, overrides): a Hydra compose costs ~0.3 s and the suite composes
+# the same configs many times; each call gets its own deep copy (tests change them)
+_COMPOSED: dict[tuple[str, tuple[str, ...]], DictConfig] = {}
 
 
 def load_metrics(path: Path) -> dict:

@@ -131,3 +131,15 @@ def test_struct_mode_protects_config():
     cfg = compose_cfg([])
     with pytest.raises(omegaconf.errors.ConfigAttributeError):
         _ = cfg.sim.dtt
+
+
+def test_compose_config_gives_each_caller_its_own_copy():
+    """``compose_config`` keeps what it composed (outside a Hydra app): a caller's change stays its own."""
+    from sdsnet.run.config import compose_config
+
+    first = compose_config(["experiment=fig3", "seed=3"])
+    first.seed = 7
+    first.experiment.phase_s = 1.0
+    again = compose_config(["experiment=fig3", "seed=3"])
+    assert again is not first and again.seed == 3 and again.experiment.phase_s == 50.0
+    assert compose_config(["experiment=fig3", "seed=4"]).seed == 4

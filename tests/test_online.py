@@ -57,6 +57,8 @@ NETWORK_VARIANTS = {
 )  # the LLM's and the PDA map's resume (6-9 s each) run with -m slow; the toy model's by default
 def test_resume_gives_the_uninterrupted_result(tmp_path, variant):
     small = [SMALL[0], *NETWORK_VARIANTS[variant], *SMALL[3:]]
+    if variant == "toy":  # shorter episodes and evaluation phases: resuming does not depend on the length
+        small += ["experiment.train.episode_s=20", "experiment.phase_s=10"]
     full, _ = train(compose_cfg(small, tmp_path / "full"), tmp_path / "full")
     part_cfg = compose_cfg([*small, "experiment.train.episodes=2"], tmp_path / "part")
     train(part_cfg, tmp_path / "part")

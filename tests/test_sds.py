@@ -226,7 +226,8 @@ def test_batch_independence_via_overrides(fig3, tmp_path):
 
 def _noisy(tmp_path, name: str, seed: int) -> dict:
     out = tmp_path / name
-    cfg = compose_cfg(["experiment=fig3", "sim.measurement_noise=0.001", f"seed={seed}"], out)
+    # a shorter Fig. 3 (10 s phases): the seed's effect does not depend on the length
+    cfg = compose_cfg(["experiment=fig3", "experiment.phase_s=10", "sim.measurement_noise=0.001", f"seed={seed}"], out)
     train(cfg, out)
     data = load_metrics(out / "metrics.json")
     data.pop("env_steps_per_s")

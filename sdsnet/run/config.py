@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from importlib import resources
 
 from hydra import compose, initialize_config_module
@@ -14,11 +15,21 @@ CONFIG_PATH = "pkg://" + CONFIG_MODULE
 
 def compose_config(overrides: list[str], config_name: str = "train") -> DictConfig:
     """Compose ``config_name`` with ``overrides`` as the command line would (inside a running Hydra
-    app, through its own config search path; otherwise through the installed package)."""
+    app, through its own config search path; otherwise through the installed package).
+
+    Outside a Hydra app the composed configs are kept for the process (a compose costs ~0.3 s and a
+    comparison composes each of its benchmarks; a caller may change what it gets: each call returns
+    its own copy)."""
     if GlobalHydra.instance().is_initialized():
         return compose(config_name=config_name, overrides=list(overrides))
-    with initialize_config_module(config_module=CONFIG_MODULE, version_base="1.3"):
-        return compose(config_name=config_name, overrides=list(overrides))
+    key = (config_name, tuple(overrides))
+    if key not in _COMPOSED:
+        with initialize_config_module(config_module=CONFIG_MODULE, version_base="1.3"):
+            _COMPOSED[key] = compose(config_name=config_name, overrides=list(overrides))
+    return copy.deepcopy(_COMPOSED[key])
+
+
+_COMPOSED: dict[tuple[str, tuple[str, ...]], DictConfig] = {}  # compose_config's, outside a Hydra app
 
 
 def group_options(group: str) -> list[str]:
