@@ -473,3 +473,30 @@ def test_config_instantiates_and_learns(option):
     # the shipped defaults learn: a quarter of the fit budget in batches of 64 gets within 10 %
     train(net, 100, batch=64)
     assert relative_error(net) < 0.1
+
+
+def test_rbf_reuses_its_activations_only_while_they_are_the_same():
+    """RBF keeps the last φ̄ (the controller reads it twice per step at one state): the same numbers as
+    computing them again, and a change of the state or of the centres computes them anew."""
+    from sdsnet.models.rbf import RBFInverse
+
+    gen = torch.Generator().manual_seed(0)
+    net = RBFInverse(2, 2, [0.0, 0.0], [1.0, 1.0], units=16, seed=0)
+    net.weight.copy_(torch.randn(net.weight.shape, generator=gen, dtype=torch.float64))
+    q = torch.rand(32, 2, generator=gen, dtype=torch.float64)
+    qdot = torch.rand(32, 2, generator=gen, dtype=torch.float64)
+
+    def fresh(q: torch.Tensor, qdot: torch.Tensor) -> torch.Tensor:
+        net._activation_cache = None
+        return net(q, qdot)
+
+    first = fresh(q, qdot)
+    assert net._activation_cache is not None
+    assert torch.equal(net(q.clone(), 2.0 * qdot), fresh(q, 2.0 * qdot))  # same state, another q̇: reused
+    moved = q.clone()
+    moved[3, 0] += 1e-3
+    out = net(moved, qdot)
+    assert torch.equal(out, fresh(moved, qdot)) and not torch.equal(out[3], first[3])
+    net(q, qdot)
+    net.centres.add_(0.01)  # the centres changed in place: the kept φ̄ no longer holds
+    assert torch.equal(net(q, qdot), fresh(q, qdot)) and not torch.equal(fresh(q, qdot), first)

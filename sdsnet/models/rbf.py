@@ -99,6 +99,7 @@ class RBFInverse(LearnedInverse):
         self.register_buffer("centres", grid)  # (N, dim) in normalised coordinates
         self.register_buffer("sigma", sigma)  # (N,)
         self.register_buffer("mass", torch.zeros(n_units, dtype=f64))  # activation mass of the data seen
+        self._activation_cache: tuple | None = None  # (centres/sigma, their versions, x, φ̄), see _activation
         self.register_buffer("initialised", torch.tensor(centres == "grid"))
         self._initialised = centres == "grid"  # the buffer's value, kept on the host (read only at a load)
         self.register_buffer("weight", torch.zeros(self.m, self.features, dtype=f64))  # W: (m, F)
@@ -125,9 +126,32 @@ class RBFInverse(LearnedInverse):
         return x.clamp(0.0, 1.0)
 
     def _activation(self, x: Tensor) -> Tensor:
-        """Normalised activations ``φ̄: (B, N)``."""
+        """Normalised activations ``φ̄: (B, N)`` at the locations ``x: (B, dim)``.
+
+        Per control step the network is read three times at one state (the controller's
+        ``p(q, v_des)`` and ``p(q, q̂̇)``, then the pairs' error in ``learn``), and an affine input's
+        location depends on ``q`` only; so on the CPU (eagerly, without autograd) the last answer is
+        kept with the locations it was made for and given again while ``x`` holds the same values
+        (compared in full: a host read, free on the CPU) and the centres and widths are the same
+        tensors, unchanged. The same numbers as computing it again."""
+        made_of = (self.centres, self.sigma)
+        versions = tuple(t._version for t in made_of)
+        caching = x.device.type == "cpu" and not x.requires_grad and not torch.compiler.is_compiling()
+        cache = self._activation_cache if caching else None
+        if (
+            cache is not None
+            and all(a is b for a, b in zip(cache[0], made_of))
+            and cache[1] == versions
+            and cache[2].shape == x.shape
+            and cache[2].dtype == x.dtype
+            and torch.equal(cache[2], x)
+        ):
+            return cache[3]
         d2 = squared_distances(x, self.centres)
-        return torch.softmax(-d2 / (2.0 * self.sigma.pow(2)), dim=-1)
+        act = torch.softmax(-d2 / (2.0 * self.sigma.pow(2)), dim=-1)
+        keep = caching and not act.requires_grad
+        self._activation_cache = (made_of, versions, x.detach().clone(), act) if keep else None
+        return act
 
     def _features(self, q: Tensor, qdot: Tensor) -> tuple[Tensor, Tensor]:
         """``(Φ: (B, F), φ̄: (B, N))``."""
