@@ -487,11 +487,11 @@ def test_rbf_reuses_its_activations_only_while_they_are_the_same():
     qdot = torch.rand(32, 2, generator=gen, dtype=torch.float64)
 
     def fresh(q: torch.Tensor, qdot: torch.Tensor) -> torch.Tensor:
-        net._activation_cache = None
+        net._activation_memo.entry = None
         return net(q, qdot)
 
     first = fresh(q, qdot)
-    assert net._activation_cache is not None
+    assert net._activation_memo.entry is not None
     assert torch.equal(net(q.clone(), 2.0 * qdot), fresh(q, 2.0 * qdot))  # same state, another q̇: reused
     moved = q.clone()
     moved[3, 0] += 1e-3

@@ -9,6 +9,7 @@ from torch import Tensor
 
 from sdsnet.models.base import LearnedInverse, squared_distances
 from sdsnet.models.base import check_hyper as _check
+from sdsnet.models.workspace import StateMemo
 
 CENTRE_KINDS = ("grid", "data")
 UPDATE_KINDS = ("rls", "lms")
@@ -99,7 +100,7 @@ class RBFInverse(LearnedInverse):
         self.register_buffer("centres", grid)  # (N, dim) in normalised coordinates
         self.register_buffer("sigma", sigma)  # (N,)
         self.register_buffer("mass", torch.zeros(n_units, dtype=f64))  # activation mass of the data seen
-        self._activation_cache: tuple | None = None  # (centres/sigma, their versions, x, φ̄), see _activation
+        self._activation_memo = StateMemo()  # the last φ̄ and the locations it was made for (_activation)
         self.register_buffer("initialised", torch.tensor(centres == "grid"))
         self._initialised = centres == "grid"  # the buffer's value, kept on the host (read only at a load)
         self.register_buffer("weight", torch.zeros(self.m, self.features, dtype=f64))  # W: (m, F)
@@ -135,22 +136,11 @@ class RBFInverse(LearnedInverse):
         (compared in full: a host read, free on the CPU) and the centres and widths are the same
         tensors, unchanged. The same numbers as computing it again."""
         made_of = (self.centres, self.sigma)
-        versions = tuple(t._version for t in made_of)
-        caching = x.device.type == "cpu" and not x.requires_grad and not torch.compiler.is_compiling()
-        cache = self._activation_cache if caching else None
-        if (
-            cache is not None
-            and all(a is b for a, b in zip(cache[0], made_of))
-            and cache[1] == versions
-            and cache[2].shape == x.shape
-            and cache[2].dtype == x.dtype
-            and torch.equal(cache[2], x)
-        ):
-            return cache[3]
-        d2 = squared_distances(x, self.centres)
-        act = torch.softmax(-d2 / (2.0 * self.sigma.pow(2)), dim=-1)
-        keep = caching and not act.requires_grad
-        self._activation_cache = (made_of, versions, x.detach().clone(), act) if keep else None
+        act = self._activation_memo.get(x, made_of)
+        if act is None:
+            d2 = squared_distances(x, self.centres)
+            act = torch.softmax(-d2 / (2.0 * self.sigma.pow(2)), dim=-1)
+            self._activation_memo.put(x, made_of, act)
         return act
 
     def _features(self, q: Tensor, qdot: Tensor) -> tuple[Tensor, Tensor]:

@@ -21,6 +21,7 @@ from sdsnet.models.pda.gdl import GDL_KINDS, GNGSettings, NeuralGasSchedule
 from sdsnet.models.pda.planning import PlanningMixin
 from sdsnet.models.pda.reading import ReadoutMixin
 from sdsnet.models.pda.readout import FITS, READOUTS, LocalFit
+from sdsnet.models.workspace import StateMemo
 
 # per-node buffers and how many leading dimensions index nodes (resized when a GNG grows or shrinks)
 _PER_NODE = ("prototypes", "error", "node_action", "node_response", "node_count", "node_corr", "node_cross")
@@ -152,7 +153,7 @@ class PDAMap(ReadoutMixin, PlanningMixin, LearnedInverse):
         self.register_buffer("node_cross", torch.zeros(start, d, m, dtype=dtype))
         self.register_buffer("gdl_steps", torch.zeros((), dtype=torch.long))
         self._fit: Tensor | None = None
-        self._blend: tuple | None = None  # the last smooth blend (``_smooth_blend``)
+        self._blend = StateMemo()  # the last smooth blend and the states it was made at (``_smooth_blend``)
 
     # ------------------------------------------------------------------ GDL: nodes and competition
     @property

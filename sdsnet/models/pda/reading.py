@@ -4,7 +4,6 @@ kept blend that lets the three reads per control step at one state share one com
 
 from __future__ import annotations
 
-import torch
 from torch import Tensor
 
 from sdsnet.models.pda import native, readout
@@ -59,26 +58,16 @@ class ReadoutMixin:
         only those rows of ``q`` must match (the others are zero). The same numbers as computing it again.
         On the CPU the distances, the three nearest nodes and the weights come from ``native``'s kernels."""
         made_of = (theta, self.prototypes, self.adjacency, self.region_low, self.region_high)
-        versions = (*(t._version for t in made_of[1:]), self._width())
-        caching = q.device.type == "cpu" and not q.requires_grad and not torch.compiler.is_compiling()
-        cache = self._blend if caching else None
-        if (
-            cache is not None
-            and all(a is b for a, b in zip(cache[0], made_of))
-            and cache[1] == versions
-            and cache[2].shape == q.shape
-            and cache[2].dtype == q.dtype
-        ):
-            kept = cache[2] if rows is None else torch.where(rows.unsqueeze(-1), cache[2], 0.0)
-            if torch.equal(kept, q):  # a host read: free on the CPU
-                return cache[3]
+        kept = self._blend.get(q, made_of, self._width(), rows)  # theta is a new tensor once the map learnt
+        if kept is not None:
+            return kept
         if native.nearest_available(x, self.prototypes):  # distances and the three nearest in one pass
             divisor = -(2.0 * self._width() ** 2)  # y = exp((d² − d²_min) / −2σ²), as readout.smooth_blend
             arg, _, indices = native.nearest(x, self.prototypes, min(3, self.num_nodes), divisor=divisor)
             blend = readout.blend_activities(theta, arg.exp_(), indices, self.adjacency)
         else:
             blend = readout.smooth_blend(theta, self._sqdist(x), self.adjacency, self._width())
-        self._blend = (made_of, versions, q.detach().clone(), blend) if caching and not blend.requires_grad else None
+        self._blend.put(q, made_of, blend, self._width())
         return blend
 
     def _width(self) -> float:
