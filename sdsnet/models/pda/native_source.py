@@ -41,6 +41,36 @@ static void rank_sort(const double *d, const uint64_t *key, int64_t *idx, int64_
     }
 }
 
+/* squared distances d (N,) of one point x (n,) to the rows of w (N, n), the coordinates summed one
+   after another (as torch's (x - w).pow(2).sum(-1) for n <= 4); the differences x - w into diff (N, n)
+   unless it is NULL */
+static void sq_distances(const double *x, const double *w, int64_t N, int64_t n, double *diff, double *d) {
+    if (n == 2) { /* the same sums, unrolled */
+        double x0 = x[0], x1 = x[1];
+        for (int64_t i = 0; i < N; i++) {
+            double t = x0 - w[2 * i], t2 = x1 - w[2 * i + 1];
+            if (diff) {
+                diff[2 * i] = t;
+                diff[2 * i + 1] = t2;
+            }
+            double s = t * t;
+            double s2 = t2 * t2;
+            d[i] = s + s2;
+        }
+        return;
+    }
+    for (int64_t i = 0; i < N; i++) {
+        double s = 0.0;
+        for (int64_t c = 0; c < n; c++) {
+            double t = x[c] - w[i * n + c];
+            if (diff) diff[i * n + c] = t;
+            double t2 = t * t;
+            s = c == 0 ? t2 : s + t2;
+        }
+        d[i] = s;
+    }
+}
+
 /* w (N, n) in place; x (K, n); g (K, N): the step of rank r for sample k; out: best (K,), winner,
    runner_up (K,); work: diff (N, n), d (N,), key (N,), idx (N,), tmp (2N + 2,), h (N,) */
 void sdsnet_neural_gas(double *w, const double *x, const double *g, int64_t N, int64_t n, int64_t K,
@@ -57,28 +87,7 @@ void sdsnet_neural_gas(double *w, const double *x, const double *g, int64_t N, i
     for (int64_t k = 0; k < K; k++) {
         const double *xk = x + k * n;
         double dmax = 0.0; /* the largest |x_k - w| coordinate (NaN stays NaN) */
-        if (n == 2) { /* the same sums, unrolled */
-            double x0 = xk[0], x1 = xk[1];
-            for (int64_t i = 0; i < N; i++) {
-                double t = x0 - w[2 * i], t2 = x1 - w[2 * i + 1];
-                diff[2 * i] = t;
-                diff[2 * i + 1] = t2;
-                double s = t * t;
-                double s2 = t2 * t2;
-                d[i] = s + s2;
-            }
-        } else {
-            for (int64_t i = 0; i < N; i++) {
-                double s = 0.0;
-                for (int64_t c = 0; c < n; c++) {
-                    double t = xk[c] - w[i * n + c];
-                    diff[i * n + c] = t;
-                    double t2 = t * t;
-                    s = c == 0 ? t2 : s + t2;
-                }
-                d[i] = s;
-            }
-        }
+        sq_distances(xk, w, N, n, diff, d);
         for (int64_t e = 0; e < N * n; e++) {
             double a = diff[e] < 0 ? -diff[e] : diff[e];
             if (a > dmax || a != a) dmax = a;
@@ -194,25 +203,7 @@ void sdsnet_nearest(const double *x, const double *w, int64_t B, int64_t N, int6
         const double *xb = x + b * n;
         double *out = d2 ? d2 + b * N : row;
         int finite = 1;
-        if (n == 2) { /* the same sums, unrolled */
-            double x0 = xb[0], x1 = xb[1];
-            for (int64_t i = 0; i < N; i++) {
-                double t = x0 - w[2 * i], t2 = x1 - w[2 * i + 1];
-                double s = t * t;
-                double s2 = t2 * t2;
-                out[i] = s + s2;
-            }
-        } else {
-            for (int64_t i = 0; i < N; i++) {
-                double s = 0.0;
-                for (int64_t c = 0; c < n; c++) {
-                    double t = xb[c] - w[i * n + c];
-                    double t2 = t * t;
-                    s = c == 0 ? t2 : s + t2;
-                }
-                out[i] = s;
-            }
-        }
+        sq_distances(xb, w, N, n, NULL, out);
         for (int64_t i = 0; i < N; i++) finite &= out[i] <= 1.7976931348623157e308; /* false for NaN and +inf */
         int64_t *ib = indices + b * k;
         double *vb = values + b * k;
