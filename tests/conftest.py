@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 from pathlib import Path
 
-import hydra
 import pytest
 import torch
 from omegaconf import DictConfig
+
+from sdsnet.run.config import compose_config
 
 REPO = Path(__file__).resolve().parents[1]
 CONF_DIR = REPO / "sdsnet" / "conf"
@@ -47,25 +47,14 @@ def compose_cfg(
     config_name: str = "train",
     outputs: bool = False,
 ) -> DictConfig:
-    """Compose ``conf/<config_name>.yaml`` with ``overrides`` exactly as the scripts would.
+    """Compose ``conf/<config_name>.yaml`` with ``overrides`` exactly as the scripts would
+    (``sdsnet.run.config.compose_config``: kept per process, a fresh copy for every call).
 
     TensorBoard and the PNG figure are switched off unless ``outputs=True`` (they cost time and are
-    tested once). ``tmp_path``, if given, is recorded as ``hydra.run.dir`` (the output folder the
-    test passes to ``train`` / ``evaluate``), as the command line would do.
+    tested once). ``tmp_path`` names the output folder the test passes to ``train`` / ``evaluate``;
+    the command line's ``hydra.run.dir`` is not part of the composed config, so it is not composed in.
     """
-    ov = quiet(overrides, outputs=outputs)
-    key = (config_name, tuple(ov))  # hydra.run.dir is not part of the composed config (no hydra node)
-    if key not in _COMPOSED:
-        if tmp_path is not None:
-            ov.append(f"hydra.run.dir={tmp_path}")
-        with hydra.initialize_config_module(config_module="sdsnet.conf", version_base="1.3"):
-            _COMPOSED[key] = hydra.compose(config_name, overrides=ov)
-    return copy.deepcopy(_COMPOSED[key])
-
-
-# compose_cfg's results by (config name, overrides): a Hydra compose costs ~0.3 s and the suite composes
-# the same configs many times; each call gets its own deep copy (tests change them)
-_COMPOSED: dict[tuple[str, tuple[str, ...]], DictConfig] = {}
+    return compose_config(quiet(overrides, outputs=outputs), config_name)
 
 
 def load_metrics(path: Path) -> dict:
