@@ -1,7 +1,7 @@
 """Benchmark: closed-loop env-steps/s of the rollout (eager and compiled) against a per-episode numpy
 loop, the compile time, and the online-learning throughput of every network, in one run.
 
-    python scripts/bench.py [--n 1 1024 16384 65536] [--dtype float64 float32] [--impl eager compiled]
+    python scripts/bench.py [--n 1 1024 16384 65536] [--dtype float64 float32] [--impl eager compiled aot]
                             [--seconds 100] [--repeats 3] [--device cpu] [--out bench.json]
                             [--learning rbf cmac llm mlp pda lwpr] [--learning-batch 64 1024] [--no-compile-time]
                             [--vector-env 1 1024 16384]
@@ -10,11 +10,15 @@ Workload (SPEC §6): the Fig. 3 bioreactor closed loop — SDS (Λ = 1) with the
 model γ̃ = γ/1.13, Euler dt = 0.01 s, control every 0.5 s; one env-step = one Euler substep of one
 plant. The baseline is the loop a user writes by hand: one episode at a time, numpy arrays, the
 same controller. ``compiled`` is ``sim.compile=true`` (one ``torch.compile``-d kernel per control
-interval, its compile paid in a warm-up before the timing); ``compile_s`` is the wall time of a
-fresh process's first compiled rollout (N = 1024) with an empty Inductor cache (``cold``) and again
-with the cache it left (``warm``). Learning: pairs learnt per second by the online loop of the main
-job (SDS-controlled, simulation included; ``sdsnet.learnbench``), eager and compiled as ``--impl``
-says (compiled: the simulation half of each interval and, where the network allows, its update).
+interval, its compile paid in a warm-up before the timing); ``aot`` is ``sim.compile=aot`` (the same
+interval exported and built by AOTInductor, called through its C++ runner; ``sdsnet.sim.aot``).
+``compile_s`` is the wall time of a fresh process's first compiled rollout (N = 1024) with empty
+caches (``cold``: Inductor's for ``compiled``; Inductor's and sdsnet's built intervals for
+``aot_cold``) and again with the caches it left (``warm``, ``aot_warm``). Learning: pairs learnt per
+second by the online loop of the main job (SDS-controlled, simulation included;
+``sdsnet.learnbench``), eager and compiled as ``--impl`` says (compiled: the simulation half of each
+interval and, where the network allows, its update; the online loop runs ``aot`` as ``compiled``, so
+it has no learning rows).
 Vector env (extra ``rl``): steps/s of
 ``gymnasium.make_vec("sdsnet/Bioreactor-v0", num_envs=N, vectorization_mode="vector_entry_point")``
 (one batched plant) against ``gymnasium.vector.SyncVectorEnv`` of N single ``PlantEnv`` s, one step =
@@ -51,7 +55,8 @@ GAMMA_MODEL = GAMMA / 1.13
 Q0 = (0.0737, 0.8760)
 SETPOINTS = ((0.1287, 0.8688), (0.1737, 0.7978))
 DT, CONTROL_DT, FIELD_GAIN, GAIN = 0.01, 0.5, 0.3, 1.0
-IMPLS = ("eager", "compiled")
+IMPLS = ("eager", "compiled", "aot")
+SIM_COMPILE = {"eager": False, "compiled": True, "aot": "aot"}  # --impl as sim.compile
 VECTOR_MIN_S = 1.0  # each vector-env timing runs whole steps for at least this long
 U_HOLD = (0.8, 0.0)  # the constant action of the vector-env timing (keeps the bioreactor in its domain)
 
@@ -98,19 +103,22 @@ def torch_rollout(
     setpoints = torch.tensor(SETPOINTS, dtype=dtype, device=device).unsqueeze(1).expand(-1, n, -1)
     protocol = Protocol(q0, setpoints, phase_s=seconds / len(SETPOINTS), dt=DT, control_dt=CONTROL_DT)
     with torch.no_grad():
-        result = rollout(plant, controller, protocol, record=False, compile=impl == "compiled")
+        result = rollout(plant, controller, protocol, record=False, compile=SIM_COMPILE[impl])
     return result.env_steps_per_s, float(result.phase_end_error_pct[-1, 0, 0]), result.wall_s
 
 
-def compile_time(device: str, dtype: str, n: int = 1024) -> dict[str, float]:
-    """Wall time of a fresh process's first compiled rollout: with an empty Inductor cache, then warm."""
+def compile_time(device: str, dtype: str, impls: list[str], n: int = 1024) -> dict[str, float]:
+    """Wall time of a fresh process's first compiled (and ``aot``) rollout: with empty caches, then warm."""
     times = {}
-    with tempfile.TemporaryDirectory() as cache:
-        env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache}
-        for label in ("cold", "warm"):
-            probe = [sys.executable, "-m", "sdsnet.bench", "--probe-compile", str(n), "--device", device]
-            out = subprocess.run([*probe, "--dtype", dtype], env=env, capture_output=True, text=True, check=True)
-            times[label] = float(out.stdout.strip().splitlines()[-1])
+    for impl in (i for i in impls if i != "eager"):
+        prefix = "" if impl == "compiled" else "aot_"
+        with tempfile.TemporaryDirectory() as cache:
+            env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache, "SDSNET_AOT_CACHE": str(Path(cache) / "aot")}
+            for label in ("cold", "warm"):
+                probe = [sys.executable, "-m", "sdsnet.bench", "--probe-compile", str(n), "--device", device]
+                probe += ["--dtype", dtype, "--impl", impl]
+                out = subprocess.run(probe, env=env, capture_output=True, text=True, check=True)
+                times[prefix + label] = float(out.stdout.strip().splitlines()[-1])
     return times
 
 
@@ -123,7 +131,7 @@ def measure_learning(
     rows = []
     for network in networks:
         for batch in batches:
-            for impl in impls:
+            for impl in (i for i in impls if i != "aot"):  # the online loop runs aot as compiled
                 row = learning_throughput(network, batch, seconds, device=device, compile=impl == "compiled")
                 rows.append({"network": network, "batch": batch, "impl": impl, "pairs_per_s": float(row["pairs_per_s"]),
                              "active_fraction": float(row["active_fraction"])})  # fmt: skip
@@ -174,7 +182,7 @@ def _parse() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--n", type=int, nargs="+", default=[1, 1024, 16384, 65536], help="batch sizes")
     parser.add_argument("--dtype", nargs="+", default=["float64", "float32"], choices=["float64", "float32"])
-    parser.add_argument("--impl", nargs="+", default=list(IMPLS), choices=IMPLS, help="eager and/or compiled")
+    parser.add_argument("--impl", nargs="+", default=list(IMPLS), choices=IMPLS, help="eager, compiled, aot")
     parser.add_argument("--seconds", type=float, default=100.0, help="simulated seconds per episode")
     parser.add_argument("--repeats", type=int, default=3, help="repeats per measurement (median)")
     parser.add_argument("--device", default="cpu", help="cpu | cuda")
@@ -216,7 +224,7 @@ def main() -> None:
     args = _parse()
     if args.probe_compile is not None:  # a child process of compile_time: time the first compiled rollout
         start = time.perf_counter()
-        torch_rollout(args.probe_compile, 2.0, args.device, getattr(torch, args.dtype[0]), "compiled")
+        torch_rollout(args.probe_compile, 2.0, args.device, getattr(torch, args.dtype[0]), args.impl[0])
         print(time.perf_counter() - start)
         return
     env_steps = round(args.seconds / DT)
@@ -239,7 +247,7 @@ def main() -> None:
                     {"n": n, "dtype": dtype_name, "device": args.device, "impl": impl,
                      "env_steps_per_s": rate, "ratio": rate / baseline}
                 )  # fmt: skip
-    compile_s = {} if args.no_compile_time or "compiled" not in args.impl else compile_time(args.device, args.dtype[0])
+    compile_s = {} if args.no_compile_time else compile_time(args.device, args.dtype[0], args.impl)
     learning = (
         measure_learning(args.learning, args.learning_batch, args.device, args.impl, args.learning_seconds)
         if args.learning
@@ -253,9 +261,10 @@ def main() -> None:
     for r in results:
         label = f"sdsnet {r['impl']}, {r['dtype']}, {r['device']}"
         print(f"{label:<40} {r['n']:>7} {r['env_steps_per_s']:>12.3g} {r['ratio']:>8.1f}x")
-    if compile_s:
-        cold, warm = compile_s["cold"], compile_s["warm"]
-        print(f"compile (a fresh process's first compiled rollout): cold {cold:.1f} s, warm {warm:.1f} s")
+    for prefix, impl in (("", "compiled"), ("aot_", "aot")):
+        if prefix + "cold" in compile_s:
+            cold, warm = compile_s[prefix + "cold"], compile_s[prefix + "warm"]
+            print(f"compile (a fresh process's first {impl} rollout): cold {cold:.1f} s, warm {warm:.1f} s")
     for r in learning:
         print(f"learning {r['network']:<6} batch {r['batch']:>5} {r['impl']:<8}: {r['pairs_per_s']:.3g} pairs/s")
     for r in vector:

@@ -26,7 +26,7 @@ from sdsnet.sim.compiled import AUTO_MIN_EAGER_S, check_compile, predicted_eager
 PCT_TOL = 1e-9
 
 
-def _both_ways(*overrides: str, choices: tuple[bool, ...] = (False, True)):  # noqa: ANN202
+def _both_ways(*overrides: str, choices: tuple[bool | str, ...] = (False, True)):  # noqa: ANN202
     """The experiment's own rollout (its setup, noise and events), eager and compiled."""
     cfg = compose_cfg(list(overrides))
     experiment = make_experiment(cfg)
@@ -57,8 +57,9 @@ def _assert_same(eager, fast) -> None:  # noqa: ANN001
 
 
 @pytest.mark.slow  # default-suite budget (5 min on 2 cores); runs with -m slow
-def test_fig3_compiled_equals_eager():
-    eager, fast = _both_ways("experiment=fig3")
+@pytest.mark.parametrize("choice", [True, "aot"], ids=["compiled", "aot"])
+def test_fig3_compiled_equals_eager(choice):
+    eager, fast = _both_ways("experiment=fig3", choices=(False, choice))
     _assert_same(eager, fast)
     assert float(fast.phase_end_error_pct.abs().max()) > 1.0  # the static case's large error is there too
 
@@ -76,8 +77,9 @@ def test_fig3_compiled_equals_eager():
     ],
     ids=["fig3_clipped", "gain_limit", "arm_grasp", "noisy", "float32", "rk4"],
 )
-def test_compiled_equals_eager_everywhere(overrides):
-    eager, fast = _both_ways(*overrides)
+@pytest.mark.parametrize("choice", [True, "aot"], ids=["compiled", "aot"])  # aot: ~20 s a build, cold
+def test_compiled_equals_eager_everywhere(overrides, choice):
+    eager, fast = _both_ways(*overrides, choices=(False, choice))
     if "dtype=float32" in overrides:  # float32 rounding: the same to single precision
         torch.testing.assert_close(fast.phase_end_error_pct, eager.phase_end_error_pct, rtol=0, atol=1e-3)
         assert torch.equal(eager.diverged, fast.diverged)
@@ -157,7 +159,7 @@ def test_auto_policy_and_clear_errors():
     with pytest.raises(ValueError, match="sim.compile=true: NoisySDS cannot be compiled"):
         rollout(plant, noisy, protocol, compile=True)
     assert check_compile("true") is True and check_compile("auto") == "auto" and check_compile(False) is False
-    with pytest.raises(ValueError, match=r"sim.compile='maybe' is not known; allowed: auto, true, false"):
+    with pytest.raises(ValueError, match=r"sim.compile='maybe' is not known; allowed: auto, true, false, aot"):
         check_compile("maybe")
 
 
@@ -175,13 +177,14 @@ def test_bad_compile_value_fails_before_work(tmp_path):
 def test_cuda_compiled_equals_eager_and_cpu():
     """On CUDA the compiled interval (no host round trip inside it) matches the eager CUDA rollout and the CPU one."""
     runs = {}
-    for device, choice in (("cpu", False), ("cuda", False), ("cuda", True)):
+    for device, choice in (("cpu", False), ("cuda", False), ("cuda", True), ("cuda", "aot")):
         cfg = compose_cfg(["experiment=fig3", f"device={device}"])
         setup = make_experiment(cfg).setup
         run_cfg = cfg.copy()
         run_cfg.sim.compile = choice
         runs[device, choice] = simulate(run_cfg, setup, generator=torch.Generator().manual_seed(0))
     _assert_same(runs["cuda", False], runs["cuda", True])
+    _assert_same(runs["cuda", False], runs["cuda", "aot"])
     cpu, cuda = runs["cpu", False].phase_end_error_pct, runs["cuda", True].phase_end_error_pct.cpu()
     torch.testing.assert_close(cuda, cpu, rtol=0, atol=1e-9)
 

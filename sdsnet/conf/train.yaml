@@ -26,8 +26,10 @@ sim:
   control_dt: 0.5          # control (zero-order-hold) interval (s), an integer multiple of dt
   integrator: euler        # euler (the paper's) | rk4
   measurement_noise: 0.0   # std of Gaussian noise on the measured state (controller inputs)
-  compile: auto            # auto | true | false: run each control interval as one torch.compile-d kernel
-                           # (auto: where the rollout is long enough to pay for the compile; same numbers)
+  compile: auto            # auto | true | false | aot: run each control interval as one torch.compile-d kernel
+                           # (auto: where the rollout is long enough to pay for the compile; same numbers);
+                           # aot: built ahead of time by AOTInductor (~2 us a call, for small batches; the
+                           # build, ~20 s, is kept in ~/.cache/sdsnet/aot; online learning runs it as true)
 
 output:
   tensorboard: true

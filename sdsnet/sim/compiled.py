@@ -20,7 +20,7 @@ from collections.abc import Callable
 
 import torch
 
-COMPILE_CHOICES = ("auto", True, False)
+COMPILE_CHOICES = ("auto", True, False, "aot")
 
 # measured with scripts/bench.py (2 cores, float64, fig3 bioreactor loop, eager path)
 EAGER_INTERVAL_S = 1.5e-3  # one control interval at N = 1: per-op dispatch of ~50 substeps
@@ -37,12 +37,17 @@ RECOMPILE_LIMIT = 64  # shapes x controllers x plants a process may compile befo
 
 
 def check_compile(value: object) -> bool | str:
-    """``sim.compile`` as ``"auto"``, ``True`` or ``False``; ``ValueError`` naming the allowed values."""
-    if isinstance(value, str) and value.lower() in ("auto", "true", "false"):
-        return {"auto": "auto", "true": True, "false": False}[value.lower()]
+    """``sim.compile`` as ``"auto"``, ``True``, ``False`` or ``"aot"``; ``ValueError`` naming the allowed values.
+
+    ``aot`` builds the rollout's control interval ahead of time (``sdsnet.sim.aot``: torch.export +
+    AOTInductor, ~2 µs a call instead of ~60-90 µs, for small batches and long runs); the online
+    loop, whose networks change as they learn, treats it as ``true``.
+    """
+    if isinstance(value, str) and value.lower() in ("auto", "true", "false", "aot"):
+        return {"auto": "auto", "true": True, "false": False, "aot": "aot"}[value.lower()]
     if value is None or isinstance(value, bool):
         return "auto" if value is None else value
-    raise ValueError(f"sim.compile={value!r} is not known; allowed: auto, true, false")
+    raise ValueError(f"sim.compile={value!r} is not known; allowed: auto, true, false, aot")
 
 
 def predicted_eager_s(batch: int, intervals: int, substeps: int, learning: bool = False) -> float:
@@ -62,10 +67,10 @@ def use_compiled(
     """
     choice = check_compile(choice)
     compilable = getattr(controller, "compilable", True)
-    if choice is True and not compilable:
+    if choice in (True, "aot") and not compilable:
         raise ValueError(
-            f"sim.compile=true: {type(controller).__name__} cannot be compiled (it learns or draws random "
-            "numbers inside act); use sim.compile=auto or false"
+            f"sim.compile={str(choice).lower()}: {type(controller).__name__} cannot be compiled (it learns or draws "
+            "random numbers inside act); use sim.compile=auto or false"
         )
     if choice == "auto":
         return compilable and predicted_eager_s(batch, intervals, substeps, learning) >= AUTO_MIN_EAGER_S

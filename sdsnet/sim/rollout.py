@@ -14,7 +14,8 @@ from torch import Tensor
 from sdsnet.control.controllers import Controller
 from sdsnet.integrators import get_integrator, substeps
 from sdsnet.plants.base import ControlAffinePlant, all_columns
-from sdsnet.sim.compiled import compile_context, compiled, use_compiled
+from sdsnet.sim.aot import AotInterval
+from sdsnet.sim.compiled import check_compile, compile_context, compiled, use_compiled
 
 
 @dataclass
@@ -159,6 +160,9 @@ def interval(
     return q, u, active, diverged_at, last_above, sq_sum, tv, k, err
 
 
+_AOT = AotInterval(interval, n_tensors=12)  # sim.compile=aot: the interval's built kernels, kept per process
+
+
 def columns(x: Tensor) -> Tensor:
     """``x: (B, k)`` with the same values, laid out column-major (strides ``(1, B)``).
 
@@ -214,8 +218,9 @@ def rollout(
 
     ``compile`` (``sim.compile``): ``True`` runs each control interval (``interval``) as one
     ``torch.compile``-d kernel, ``False`` eagerly, ``"auto"`` compiles where the work pays for it
-    (``sdsnet.sim.compiled``). Both give the same numbers to rounding; the loop reads nothing back
-    from the device until the end.
+    (``sdsnet.sim.compiled``), ``"aot"`` builds it ahead of time (``sdsnet.sim.aot``: ~2 µs a call
+    instead of ~60-90 µs, the build kept on disk). All give the same numbers to rounding; the loop
+    reads nothing back from the device until the end.
     """
     protocol.validate(plant)
     if not (math.isfinite(measurement_noise) and measurement_noise >= 0):
@@ -228,7 +233,9 @@ def rollout(
     per_phase = protocol.steps_per_phase
     threshold = protocol.settle_threshold_pct
     use_compile = use_compiled(compile, controller, batch, n_phases * per_phase, n_sub)
-    fast = compiled(interval) if use_compile else interval
+    fast = (_AOT if check_compile(compile) == "aot" else compiled(interval)) if use_compile else interval
+    if fast is _AOT:
+        _AOT.start()
 
     active = torch.ones(batch, dtype=torch.bool, device=q.device)
     diverged_at = torch.full((batch,), math.nan, dtype=q.dtype, device=q.device)
@@ -257,6 +264,8 @@ def rollout(
             tv = torch.zeros_like(u_prev)
             tv_from = torch.tensor(k + per_phase - window, dtype=torch.long, device=q.device)
             noises = _noise_chunks(generator, tuple(q.shape), per_phase, q) if measurement_noise > 0 else None
+            if fast is _AOT:
+                _AOT.new_phase()
             for _ in range(per_phase):
                 if record:
                     rec_t.append(k * dtc)

@@ -1,0 +1,232 @@
+"""The rollout's control interval compiled ahead of time (``sim.compile: aot``): torch.export + AOTInductor.
+
+``torch.compile`` pays ~60-90 µs a call on the 2-core development machine (dynamo's guards, the AOT
+and Inductor wrappers) whatever the batch, which is most of an interval at small batches (N = 1: ~90
+µs a call against a few µs of arithmetic). Here ``interval`` is exported once per plant, controller
+and input layout as a graph of tensors only (the plant's and controller's tensors are constants of
+that graph, the controller's episode state an input and an output), built into a shared library by
+AOTInductor and called through its C++ runner: ~2 µs a call. The kernels are Inductor's, so large
+batches run as fast as under ``torch.compile``.
+
+Paid once: a build takes ~15-25 s; the library is kept on disk (``$SDSNET_AOT_CACHE``, default
+``~/.cache/sdsnet/aot``) under a hash of the exported graph, its constants and the torch version, so
+a second process only exports (~2-3 s) and loads it. In a process a built interval is reused while
+the plant and controller are the same objects holding the same tensors, unchanged (identity and
+version counters, as well as every Python number, flag and string they hold, are compared at each
+rollout's start); anything else exports again. A plant schedule that swaps the plant mid-rollout
+(``plant_schedule``) builds one interval per plant it swaps in.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import warnings
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+
+CACHE_ENV = "SDSNET_AOT_CACHE"
+AOT_OPTIONS = {"aot_inductor.use_runtime_constant_folding": True}  # folding 0-d constants at build time fails in 2.13
+_MAX_BUILT = 64  # intervals kept per process (plants x controllers x layouts)
+
+
+def cache_dir() -> Path:
+    """Where built intervals are kept: ``$SDSNET_AOT_CACHE`` or ``~/.cache/sdsnet/aot``."""
+    return Path(os.environ.get(CACHE_ENV) or Path.home() / ".cache" / "sdsnet" / "aot")
+
+
+def _leaves(obj: object, seen: set[int], skip: frozenset[str] = frozenset()) -> Iterator[object]:
+    """What an exported graph bakes in from ``obj``: its tensors (as themselves) and its Python values,
+    recursively through modules, sdsnet objects and containers; ``skip``: ``obj``'s own buffers left out."""
+    if isinstance(obj, Tensor) or obj is None or isinstance(obj, (bool, int, float, str, torch.dtype, torch.device)):
+        yield obj
+        return
+    if id(obj) in seen:
+        return
+    seen.add(id(obj))
+    if isinstance(obj, (list, tuple)):
+        for item in obj:
+            yield from _leaves(item, seen)
+        return
+    if isinstance(obj, dict):
+        for key in sorted(obj, key=str):
+            if key not in skip:
+                yield str(key)
+                yield from _leaves(obj[key], seen)
+        return
+    yield type(obj)
+    if isinstance(obj, nn.Module) or type(obj).__module__.startswith("sdsnet"):
+        for key, value in sorted(vars(obj).items()):
+            yield key
+            yield from _leaves(value, seen, skip if key == "_buffers" else frozenset())
+
+
+class Fingerprint:
+    """What a plant and a controller hold, by value: copies of their tensors and their Python values.
+
+    ``matches(plant, controller)``: they hold the same now (the same types, numbers, flags, and
+    tensors of equal dtype, device, shape and values), so a graph exported from the ones fingerprinted
+    gives the same numbers for these, whether they are the same objects or new ones built alike.
+    """
+
+    def __init__(self, plant: object, controller: nn.Module) -> None:
+        self.leaves = [x.detach().clone() if isinstance(x, Tensor) else x for x in self._collect(plant, controller)]
+
+    @staticmethod
+    def _collect(plant: object, controller: nn.Module) -> list[object]:
+        return [*_leaves(plant, set()), *_leaves(controller, set(), frozenset(controller.episode_keys))]
+
+    def matches(self, plant: object, controller: nn.Module) -> bool:
+        now = self._collect(plant, controller)
+        if len(now) != len(self.leaves):
+            return False
+        for a, b in zip(now, self.leaves):
+            if type(a) is not type(b):
+                return False
+            if isinstance(b, Tensor):
+                if a.dtype != b.dtype or a.device != b.device or a.shape != b.shape or not torch.equal(a, b):
+                    return False
+            elif a != b:
+                return False
+        return True
+
+
+class _Bound(nn.Module):
+    """``fn(plant, controller, *tensors, *statics)`` as a module of tensors only: the controller's
+    episode state (``keys``) is an input and an output, the plant and controller are not submodules
+    (their tensors become constants of the exported graph)."""
+
+    def __init__(self, fn: Callable, plant: object, controller: nn.Module, keys: tuple[str, ...], statics: tuple):
+        super().__init__()
+        self._fixed = (fn, plant, controller, keys, statics)
+
+    def forward(self, *tensors: Tensor | None) -> tuple[Tensor, ...]:
+        fn, plant, controller, keys, statics = self._fixed
+        n_state = len(keys)
+        loop, state = tensors[: len(tensors) - n_state], tensors[len(tensors) - n_state :]
+        saved = {key: controller._buffers[key] for key in keys}
+        try:
+            for key, value in zip(keys, state):
+                controller._buffers[key] = value
+            out = fn(plant, controller, *loop, *statics)
+            new_state = tuple(controller._buffers[key] for key in keys)
+        finally:
+            controller._buffers.update(saved)
+        return (*out, *new_state)
+
+
+def _meta(x: Tensor | None) -> tuple:
+    return None if x is None else (tuple(x.shape), x.stride(), str(x.dtype), str(x.device))
+
+
+def _package_key(program: torch.export.ExportedProgram, metas: tuple) -> str:
+    digest = hashlib.sha256()
+    named = [f"{x.__module__}.{x.__qualname__}" if callable(x) else x for x in metas[-1]]  # no addresses
+    digest.update(f"{torch.__version__}|{sorted(AOT_OPTIONS.items())}|{metas[:-1]}|{named}|".encode())
+    digest.update(program.graph_module.code.encode())
+    for name, value in sorted({**program.constants, **program.state_dict}.items()):
+        if isinstance(value, Tensor):
+            flat = value.detach().to("cpu").contiguous().reshape(-1)
+            digest.update(f"{name}|{value.dtype}|{tuple(value.shape)}|".encode())
+            digest.update(flat.view(torch.uint8).numpy().tobytes() if flat.numel() else b"")
+    return digest.hexdigest()[:40]
+
+
+def _build(program: torch.export.ExportedProgram, metas: tuple) -> Callable[[list[Tensor]], list[Tensor]]:
+    """The runner of ``program``'s AOTInductor library, from the disk cache or built into it."""
+    folder = cache_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{_package_key(program, metas)}.pt2"
+    if not path.exists():
+        tmp = folder / f"{path.stem}.{os.getpid()}.tmp.pt2"
+        try:
+            options = dict(AOT_OPTIONS)  # a copy: the build adds to the dict it is given
+            torch._inductor.aoti_compile_and_package(program, package_path=str(tmp), inductor_configs=options)
+            os.replace(tmp, path)  # whole or not at all: a failed build leaves nothing under the final name
+        finally:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+    return torch._inductor.aoti_load_package(str(path)).loader.run
+
+
+class AotInterval:
+    """A drop-in for ``sdsnet.sim.rollout.interval`` that runs it as an AOTInductor-built kernel.
+
+    ``fn`` is the interval function (``plant, controller, *tensors, *statics``; the first
+    ``n_tensors`` positional arguments after the plant and controller are tensors or ``None``, the
+    rest Python values). Call it with the same arguments: it exports and builds on the first call for
+    each plant/controller/layout (the controller's episode state must be set by then: the rollout's
+    first interval runs eagerly) and writes the controller's new episode state back after each call.
+
+    A built kernel assumes the shapes, strides and dtypes it was built for, so they are compared on
+    the first two calls after ``start()`` (a rollout) and ``new_phase()`` (new set-point tensors) and
+    whenever the plant or controller object changes; between those the loop feeds the kernel its own
+    outputs. A kernel built for other plant and controller objects is reused where they hold the same
+    values (``Fingerprint``, compared once per rollout and object pair).
+    """
+
+    def __init__(self, fn: Callable, n_tensors: int) -> None:
+        self.fn, self.n_tensors = fn, n_tensors
+        self._built: list[list] = []  # [plant, controller, metas, fingerprint, keys, run, rollout]: last matched
+        self._last: list | None = None
+        self._rollout, self._check = 0, 2
+        self.builds = 0  # intervals exported and then built, or loaded from the disk cache
+
+    def start(self) -> None:
+        """A new rollout: the plant's and controller's contents are compared again before use."""
+        self._rollout += 1
+        self._check, self._last = 2, None
+
+    def new_phase(self) -> None:
+        """New input tensors (set-point, scale, counters): their layout is compared again."""
+        self._check = 2
+
+    def _lookup(self, plant: object, controller: nn.Module, loop: tuple, statics: tuple) -> list:
+        keys = tuple(k for k in controller.episode_keys if controller._buffers.get(k) is not None)
+        metas = (tuple(_meta(x) for x in loop), tuple(_meta(controller._buffers[k]) for k in keys), statics)
+        for entry in self._built:
+            if entry[2] != metas or entry[4] != keys:
+                continue
+            if entry[0] is plant and entry[1] is controller and entry[6] == self._rollout:
+                return entry
+            if entry[3].matches(plant, controller):
+                entry[0], entry[1], entry[6] = plant, controller, self._rollout
+                return entry
+        fingerprint = Fingerprint(plant, controller)
+        example = (*loop, *(controller._buffers[k] for k in keys))
+        bound = _Bound(self.fn, plant, controller, keys, statics)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # export's notes on lifted constants and deprecations
+                program = torch.export.export(bound, example, strict=False)
+            run = _build(program, metas)
+        except Exception as error:  # noqa: BLE001 - any failure to export or build is the user's to know
+            raise RuntimeError(
+                f"sim.compile=aot: the control interval of {type(plant).__name__} under "
+                f"{type(controller).__name__} could not be exported and built ({type(error).__name__}: {error}); "
+                "use sim.compile=true (torch.compile) or false"
+            ) from error
+        self.builds += 1
+        entry = [plant, controller, metas, fingerprint, keys, run, self._rollout]
+        self._built = [*self._built[-(_MAX_BUILT - 1) :], entry]
+        return entry
+
+    def __call__(self, plant: object, controller: nn.Module, *args: object) -> tuple[Tensor, ...]:
+        loop, statics = args[: self.n_tensors], args[self.n_tensors :]
+        last = self._last
+        if self._check or last is None or last[0] is not plant or last[1] is not controller:
+            last = self._last = self._lookup(plant, controller, loop, statics)
+            self._check = max(0, self._check - 1)
+        keys, run = last[4], last[5]
+        buffers = controller._buffers
+        inputs = [x for x in loop if x is not None] if loop[-1] is None else list(loop)  # a None: no noise
+        inputs += [buffers[k] for k in keys]
+        out = run(inputs)
+        n_out = len(out) - len(keys)
+        for key, value in zip(keys, out[n_out:]):
+            buffers[key] = value
+        return tuple(out[:n_out])
