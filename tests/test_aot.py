@@ -100,9 +100,16 @@ def test_aot_reuses_a_build_only_for_the_same_values(fresh_aot):
         assert fast.compiled and fresh_aot.builds == builds
         torch.testing.assert_close(fast.phase_end_error_pct, eager.phase_end_error_pct, rtol=0, atol=PCT_TOL)
     assert len(list(cache_dir().glob("*.pt2"))) == 2
-    # a second process (a new store) loads the library from the disk: no new file, the same numbers
+    # a second process (a new store) loads the library from the disk: no new file, the same numbers;
+    # a damaged file in the cache is built again
     ROLLOUT._AOT = second = AotInterval(ROLLOUT.interval, n_tensors=12)
     before = {p: p.stat().st_mtime_ns for p in cache_dir().glob("*.pt2")}
     fast, eager = run(1.0, 1.2, "aot"), run(1.0, 1.2, False)
     assert second.builds == 1 and {p: p.stat().st_mtime_ns for p in cache_dir().glob("*.pt2")} == before
+    torch.testing.assert_close(fast.phase_end_error_pct, eager.phase_end_error_pct, rtol=0, atol=PCT_TOL)
+    for path in before:
+        path.write_bytes(b"not a library")
+    ROLLOUT._AOT = third = AotInterval(ROLLOUT.interval, n_tensors=12)
+    fast, eager = run(1.0, 1.13, "aot"), run(1.0, 1.13, False)
+    assert third.builds == 1 and len(list(cache_dir().glob("*.pt2"))) == 2
     torch.testing.assert_close(fast.phase_end_error_pct, eager.phase_end_error_pct, rtol=0, atol=PCT_TOL)

@@ -14,7 +14,8 @@ import pytest
 import torch
 from conftest import compose_cfg
 
-from sdsnet.control import ProportionalField, SDSController
+from sdsnet.control import ProportionalField, SDSController, StaticController
+from sdsnet.control.baselines import DisturbanceObserver, PIController, TimeDelayControl
 from sdsnet.control.noisy import NoisySDS
 from sdsnet.models import AnalyticInverse
 from sdsnet.plants import Bioreactor
@@ -117,6 +118,24 @@ def _fig3_loop(batch: int, controller_cls=SDSController, **kwargs):  # noqa: ANN
     q0 = torch.tensor([[0.0737, 0.8760]]).expand(batch, -1).double()
     setpoints = torch.tensor([[[0.1287, 0.8688]], [[0.1737, 0.7978]]]).double().expand(-1, batch, -1)
     return plant, controller, Protocol(q0, setpoints, phase_s=5.0)
+
+
+@pytest.mark.slow  # one compile (true) or build (aot, ~20 s cold) per controller
+@pytest.mark.parametrize("choice", [True, "aot"], ids=["compiled", "aot"])
+@pytest.mark.parametrize("controller_cls", [StaticController, PIController, DisturbanceObserver, TimeDelayControl])
+def test_every_compilable_controller_compiled_equals_eager(controller_cls, choice):
+    """SDS's comparison controllers (their own episode state: xi, d_hat, u_prev) under both compiled paths."""
+    gain = {} if controller_cls is StaticController else {"gain": 1.0}
+    results = []
+    for compile in (False, choice):
+        plant = Bioreactor()
+        model = AnalyticInverse(plant.with_params(gamma=0.48 / 1.13))
+        controller = controller_cls(model, ProportionalField(0.3), control_dt=0.5, **gain)
+        q0 = torch.tensor([[0.0737, 0.8760], [0.08, 0.86], [0.07, 0.88]]).double()
+        setpoints = torch.tensor([[[0.1287, 0.8688]], [[0.1737, 0.7978]]]).double().expand(-1, 3, -1)
+        with torch.no_grad():
+            results.append(rollout(plant, controller, Protocol(q0, setpoints, phase_s=10.0), compile=compile))
+    _assert_same(*results)
 
 
 @pytest.mark.slow  # a cold Inductor cache (a fresh clone: CI) makes these 10-30 s each; runs with -m slow

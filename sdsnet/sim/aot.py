@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
+import uuid
 import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -141,8 +142,20 @@ def _build(program: torch.export.ExportedProgram, metas: tuple) -> Callable[[lis
     folder = cache_dir()
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{_package_key(program, metas)}.pt2"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # torch 2.13's own pytree deprecation, once per load
+        return _build_or_load(program, path)
+
+
+def _build_or_load(program: torch.export.ExportedProgram, path: Path) -> Callable[[list[Tensor]], list[Tensor]]:
+    if path.exists():
+        try:
+            return torch._inductor.aoti_load_package(str(path)).loader.run
+        except Exception:  # noqa: BLE001 - a damaged or foreign file in the cache: built again below
+            path.unlink(missing_ok=True)
+    folder = path.parent
     if not path.exists():
-        tmp = folder / f"{path.stem}.{os.getpid()}.tmp.pt2"
+        tmp = folder / f"{path.stem}.{uuid.uuid4().hex}.tmp.pt2"  # one per builder (a sweep's jobs may race)
         try:
             options = dict(AOT_OPTIONS)  # a copy: the build adds to the dict it is given
             torch._inductor.aoti_compile_and_package(program, package_path=str(tmp), inductor_configs=options)
