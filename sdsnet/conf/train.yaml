@@ -28,7 +28,7 @@ sim:
   measurement_noise: 0.0   # std of Gaussian noise on the measured state (controller inputs)
   compile: auto            # auto | true | false | aot: run each control interval as one torch.compile-d kernel
                            # (auto: where the rollout is long enough to pay for the compile; same numbers);
-                           # aot: built ahead of time by AOTInductor (~2 us a call, for small batches; the
+                           # aot: built ahead of time by AOTInductor (~15 us an interval at N = 1 against ~90; the
                            # build, ~20 s, is kept in ~/.cache/sdsnet/aot; online learning runs it as true)
 
 output:

@@ -1,12 +1,12 @@
 """The rollout's control interval compiled ahead of time (``sim.compile: aot``): torch.export + AOTInductor.
 
-``torch.compile`` pays ~60-90 µs a call on the 2-core development machine (dynamo's guards, the AOT
-and Inductor wrappers) whatever the batch, which is most of an interval at small batches (N = 1: ~90
-µs a call against a few µs of arithmetic). Here ``interval`` is exported once per plant, controller
-and input layout as a graph of tensors only (the plant's and controller's tensors are constants of
-that graph, the controller's episode state an input and an output), built into a shared library by
-AOTInductor and called through its C++ runner: ~2 µs a call. The kernels are Inductor's, so large
-batches run as fast as under ``torch.compile``.
+A ``torch.compile``-d interval costs ~90 µs a call at N = 1 on the 2-core development machine, ~60
+of them dynamo's guards and the AOT-autograd and Inductor wrappers, whatever the batch. Here
+``interval`` is exported once per plant, controller and input layout as a graph of tensors only (the
+plant's and controller's tensors are constants of that graph, the controller's episode state an
+input and an output), built into a shared library by AOTInductor and called through its C++ runner:
+~15 µs an interval at N = 1, kernel included. The kernels are Inductor's, so large batches run as
+fast as under ``torch.compile``.
 
 Paid once: a build takes ~15-25 s; the library is kept on disk (``$SDSNET_AOT_CACHE``, default
 ``~/.cache/sdsnet/aot``) under a hash of the exported graph, its constants and the torch version, so

@@ -40,7 +40,7 @@ def check_compile(value: object) -> bool | str:
     """``sim.compile`` as ``"auto"``, ``True``, ``False`` or ``"aot"``; ``ValueError`` naming the allowed values.
 
     ``aot`` builds the rollout's control interval ahead of time (``sdsnet.sim.aot``: torch.export +
-    AOTInductor, ~2 µs a call instead of ~60-90 µs, for small batches and long runs); the online
+    AOTInductor, ~15 µs an interval at N = 1 instead of ~90 µs, for small batches and long runs); the online
     loop, whose networks change as they learn, treats it as ``true``.
     """
     if isinstance(value, str) and value.lower() in ("auto", "true", "false", "aot"):

@@ -218,8 +218,8 @@ def rollout(
 
     ``compile`` (``sim.compile``): ``True`` runs each control interval (``interval``) as one
     ``torch.compile``-d kernel, ``False`` eagerly, ``"auto"`` compiles where the work pays for it
-    (``sdsnet.sim.compiled``), ``"aot"`` builds it ahead of time (``sdsnet.sim.aot``: ~2 µs a call
-    instead of ~60-90 µs, the build kept on disk). All give the same numbers to rounding; the loop
+    (``sdsnet.sim.compiled``), ``"aot"`` builds it ahead of time (``sdsnet.sim.aot``: ~15 µs an
+    interval at N = 1 instead of ~90 µs, the build kept on disk). All give the same numbers to rounding; the loop
     reads nothing back from the device until the end.
     """
     protocol.validate(plant)
