@@ -113,3 +113,19 @@ def test_aot_reuses_a_build_only_for_the_same_values(fresh_aot):
     fast, eager = run(1.0, 1.13, "aot"), run(1.0, 1.13, False)
     assert third.builds == 1 and len(list(cache_dir().glob("*.pt2"))) == 2
     torch.testing.assert_close(fast.phase_end_error_pct, eager.phase_end_error_pct, rtol=0, atol=PCT_TOL)
+
+
+def test_the_disk_cache_keeps_the_most_recently_used(tmp_path, monkeypatch):
+    import os
+
+    from sdsnet.sim import aot
+
+    monkeypatch.setattr(aot, "MAX_CACHED", 2)
+    files = [tmp_path / f"{i}.pt2" for i in range(4)]
+    for age, path in enumerate(reversed(files)):  # 0.pt2 the oldest
+        path.write_bytes(b"x")
+        os.utime(path, (1000.0 - age, 1000.0 - age))
+    busy = tmp_path / "9.abc.tmp.pt2"  # another process's build in progress
+    busy.write_bytes(b"x")
+    aot._prune(tmp_path, keep=files[0])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["0.pt2", "2.pt2", "3.pt2", "9.abc.tmp.pt2"]

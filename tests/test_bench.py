@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 
@@ -34,3 +35,22 @@ def test_bench_json_has_every_section(tmp_path):
     assert (row["network"], row["batch"], row["impl"]) == ("cmac", 4, "eager")
     assert math.isfinite(row["pairs_per_s"]) and row["pairs_per_s"] > 0
     assert data["compile_s"] == {}  # no compiled rollout asked: no compile probe
+
+
+@pytest.mark.slow  # builds the aot interval three times (a warm-up and two probes with empty caches): ~1-2 min
+def test_bench_aot_rows_and_compile_probes(tmp_path):
+    out = tmp_path / "bench.json"
+    cmd = [
+        sys.executable, "-m", "sdsnet.bench", "--n", "2", "--dtype", "float64", "--impl", "eager", "aot",
+        "--seconds", "1", "--repeats", "1", "--learning", "cmac", "--learning-batch", "4",
+        "--learning-seconds", "0.05", "--vector-env", "--out", str(out),
+    ]  # fmt: skip
+    env = {**os.environ, "SDSNET_AOT_CACHE": str(tmp_path / "aot")}
+    subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=600, env=env)
+    data = json.loads(out.read_text())
+    assert [r["impl"] for r in data["results"]] == ["eager", "aot"]
+    assert all(r["env_steps_per_s"] > 0 for r in data["results"])
+    assert set(data["compile_s"]) == {"aot_cold", "aot_warm"}  # the compiled impl was not asked for
+    assert all(math.isfinite(v) and v > 0 for v in data["compile_s"].values())
+    assert [row["impl"] for row in data["learning"]] == ["eager"]  # the online loop runs aot as compiled
+    assert len(list((tmp_path / "aot").glob("*.pt2"))) == 1  # the run's warm-up built it (the probes: their own)

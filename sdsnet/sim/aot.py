@@ -8,12 +8,14 @@ input and an output), built into a shared library by AOTInductor and called thro
 ~15 µs an interval at N = 1, kernel included. The kernels are Inductor's, so large batches run as
 fast as under ``torch.compile``.
 
-Paid once: a build takes ~15-25 s; the library is kept on disk (``$SDSNET_AOT_CACHE``, default
-``~/.cache/sdsnet/aot``) under a hash of the exported graph, its constants and the torch version, so
-a second process only exports (~2-3 s) and loads it. In a process a built interval is reused while
-the plant and controller are the same objects holding the same tensors, unchanged (identity and
-version counters, as well as every Python number, flag and string they hold, are compared at each
-rollout's start); anything else exports again. A plant schedule that swaps the plant mid-rollout
+Paid once: a build takes ~15-25 s; the library (~2 MB) is kept on disk (``$SDSNET_AOT_CACHE``,
+default ``~/.cache/sdsnet/aot``, the ``MAX_CACHED`` most recently used) under a hash of the exported
+graph, its constants and the torch version, so a second process only exports (~1-3 s) and loads it.
+In a process a built interval is reused for any plant and controller that hold the same values
+(``Fingerprint``: every tensor, Python number, flag and string in them, compared once per rollout),
+the same objects or new ones built alike. The controller's episode state — for SDS ``w``, ``q_prev``
+and the gain Λ — is an input, so another Λ reuses the build; another plant or model parameter is
+another graph and builds again, and a plant schedule that swaps the plant mid-rollout
 (``plant_schedule``) builds one interval per plant it swaps in.
 """
 
@@ -33,6 +35,7 @@ from torch import Tensor, nn
 CACHE_ENV = "SDSNET_AOT_CACHE"
 AOT_OPTIONS = {"aot_inductor.use_runtime_constant_folding": True}  # folding 0-d constants at build time fails in 2.13
 _MAX_BUILT = 64  # intervals kept per process (plants x controllers x layouts)
+MAX_CACHED = 128  # libraries kept on disk (~2 MB each), the least recently used removed first
 
 
 def cache_dir() -> Path:
@@ -147,10 +150,20 @@ def _build(program: torch.export.ExportedProgram, metas: tuple) -> Callable[[lis
         return _build_or_load(program, path)
 
 
+def _prune(folder: Path, keep: Path) -> None:
+    """Remove the least recently used libraries beyond ``MAX_CACHED`` (never ``keep``)."""
+    built = sorted(folder.glob("*.pt2"), key=lambda p: p.stat().st_mtime if p.exists() else 0.0, reverse=True)
+    for old in [p for p in built if not p.name.endswith(".tmp.pt2")][MAX_CACHED:]:
+        if old != keep:
+            old.unlink(missing_ok=True)
+
+
 def _build_or_load(program: torch.export.ExportedProgram, path: Path) -> Callable[[list[Tensor]], list[Tensor]]:
     if path.exists():
         try:
-            return torch._inductor.aoti_load_package(str(path)).loader.run
+            run = torch._inductor.aoti_load_package(str(path)).loader.run
+            os.utime(path)  # recently used: the last to be pruned
+            return run
         except Exception:  # noqa: BLE001 - a damaged or foreign file in the cache: built again below
             path.unlink(missing_ok=True)
     folder = path.parent
@@ -163,6 +176,7 @@ def _build_or_load(program: torch.export.ExportedProgram, path: Path) -> Callabl
         finally:
             with contextlib.suppress(FileNotFoundError):
                 tmp.unlink()
+        _prune(folder, keep=path)
     return torch._inductor.aoti_load_package(str(path)).loader.run
 
 
