@@ -12,16 +12,21 @@ import sys
 import pytest
 
 
-@pytest.mark.slow  # a subprocess that imports torch and runs the main job's warm-up: 10-20 s
-def test_bench_json_has_every_section(tmp_path):
+def _bench(tmp_path, n: list[str], impls: list[str], env: dict | None = None) -> dict:  # noqa: ANN001
+    """``sdsnet.bench`` on a tiny workload (1 s episodes, CMAC learning at batch 4): its JSON."""
     out = tmp_path / "bench.json"
     cmd = [
-        sys.executable, "-m", "sdsnet.bench", "--n", "1", "3", "--dtype", "float64", "--impl", "eager",
+        sys.executable, "-m", "sdsnet.bench", "--n", *n, "--dtype", "float64", "--impl", *impls,
         "--seconds", "1", "--repeats", "1", "--learning", "cmac", "--learning-batch", "4",
         "--learning-seconds", "0.05", "--vector-env", "--out", str(out),
     ]  # fmt: skip
-    subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=300)
-    data = json.loads(out.read_text())
+    subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=600, env=env)
+    return json.loads(out.read_text())
+
+
+@pytest.mark.slow  # a subprocess that imports torch and runs the main job's warm-up: 10-20 s
+def test_bench_json_has_every_section(tmp_path):
+    data = _bench(tmp_path, ["1", "3"], ["eager"])
     assert set(data) >= {"baseline_env_steps_per_s", "results", "learning", "compile_s"}
     base = data["baseline_env_steps_per_s"]
     assert math.isfinite(base) and base > 0
@@ -39,15 +44,7 @@ def test_bench_json_has_every_section(tmp_path):
 
 @pytest.mark.slow  # builds the aot interval three times (a warm-up and two probes with empty caches): ~1-2 min
 def test_bench_aot_rows_and_compile_probes(tmp_path):
-    out = tmp_path / "bench.json"
-    cmd = [
-        sys.executable, "-m", "sdsnet.bench", "--n", "2", "--dtype", "float64", "--impl", "eager", "aot",
-        "--seconds", "1", "--repeats", "1", "--learning", "cmac", "--learning-batch", "4",
-        "--learning-seconds", "0.05", "--vector-env", "--out", str(out),
-    ]  # fmt: skip
-    env = {**os.environ, "SDSNET_AOT_CACHE": str(tmp_path / "aot")}
-    subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=600, env=env)
-    data = json.loads(out.read_text())
+    data = _bench(tmp_path, ["2"], ["eager", "aot"], env={**os.environ, "SDSNET_AOT_CACHE": str(tmp_path / "aot")})
     assert [r["impl"] for r in data["results"]] == ["eager", "aot"]
     assert all(r["env_steps_per_s"] > 0 for r in data["results"])
     assert set(data["compile_s"]) == {"aot_cold", "aot_warm"}  # the compiled impl was not asked for
