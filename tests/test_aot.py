@@ -17,7 +17,7 @@ from sdsnet.control import ProportionalField, SDSController
 from sdsnet.control.noisy import NoisySDS
 from sdsnet.models import AnalyticInverse
 from sdsnet.plants import Bioreactor
-from sdsnet.sim import Protocol, rollout
+from sdsnet.sim import Protocol, aot, rollout
 from sdsnet.sim.aot import AotInterval, Fingerprint, cache_dir
 from sdsnet.sim.compiled import check_compile
 
@@ -43,10 +43,38 @@ def fresh_aot(monkeypatch, tmp_path):  # noqa: ANN201
     return aot
 
 
+@pytest.fixture
+def exported_only(fresh_aot, monkeypatch):  # noqa: ANN001, ANN201
+    """``fresh_aot`` with the AOTInductor build replaced by the exported graph itself (no compiler:
+    the same inputs, outputs and baked-in constants as the library, in a second instead of ~20 s)."""
+
+    def run_the_graph(program, metas):  # noqa: ANN001, ANN202
+        module, no_noise = program.module(), metas[0][11] is None
+        return lambda inputs: list(module(*inputs[:11], None, *inputs[11:]) if no_noise else module(*inputs))
+
+    monkeypatch.setattr(aot, "_build", run_the_graph)
+    return fresh_aot
+
+
+def _both(plant, controller, protocol, **kwargs):  # noqa: ANN001, ANN202
+    """The rollout under aot and eagerly (the controller reset by each)."""
+    with torch.no_grad():
+        fast = rollout(plant, controller, protocol, record=False, compile="aot", **kwargs)
+        eager = rollout(plant, controller, protocol, record=False, compile=False, **kwargs)
+    return fast, eager
+
+
+def _same(fast, eager) -> None:  # noqa: ANN001
+    assert torch.equal(fast.diverged, eager.diverged)
+    fast_pct, eager_pct = fast.phase_end_error_pct, eager.phase_end_error_pct
+    torch.testing.assert_close(fast_pct, eager_pct, rtol=0, atol=PCT_TOL, equal_nan=True)
+
+
 def test_fingerprint_follows_values_not_objects():
     plant, controller, protocol = _fig3_loop(2)
     controller.reset(protocol.q0)
-    seen = Fingerprint(plant, controller)
+    lifted = {id(t) for t in (*controller.model._buffers.values(), *plant.params.values())}
+    seen = Fingerprint(plant, controller, lifted)
     twin_plant, twin, _ = _fig3_loop(2)
     assert seen.matches(plant, controller) and seen.matches(twin_plant, twin)  # new objects built alike
     controller.w = controller.w + 1.0  # the episode's state (w, q_prev, and the gain Λ, one per
@@ -61,6 +89,63 @@ def test_fingerprint_follows_values_not_objects():
     twin.control_dt = 0.25  # a Python number the graph bakes in
     assert not seen.matches(twin_plant, twin)
     assert not seen.matches(plant.with_params(gamma=0.5), controller)
+
+
+class _Field(ProportionalField):  # a user's speed field: not an sdsnet class, not a module
+    pass
+
+
+def test_aot_rebuilds_for_a_user_class_with_other_values(exported_only):
+    """A user's subclass is looked into like sdsnet's own: another field gain is another build (a
+    reused one would give a bounded rollout where eager diverges)."""
+    for gain, builds in ((0.3, 1), (0.3, 1), (3.0, 2)):
+        plant, controller, protocol = _fig3_loop(2)
+        controller.speed_field = _Field(gain)
+        fast, eager = _both(plant, controller, protocol)
+        assert exported_only.builds == builds
+        _same(fast, eager)
+    assert bool(eager.diverged.all())  # field gain 3 leaves the domain
+
+
+def test_aot_follows_an_in_place_change_of_a_baked_constant(exported_only):
+    plant, controller, protocol = _fig3_loop(2)
+    fast, eager = _both(plant, controller, protocol)
+    controller.model.gamma.mul_(1.1)  # the model's γ̃: a constant of the graph, changed in place
+    again, eager_again = _both(plant, controller, protocol)
+    assert exported_only.builds == 2
+    _same(fast, eager), _same(again, eager_again)
+    assert not torch.equal(again.phase_end_error_pct, fast.phase_end_error_pct)
+
+
+def test_aot_runs_a_drifting_plant_eagerly_after_a_few_builds(exported_only):
+    plant, controller, protocol = _fig3_loop(2)
+    schedule = lambda t: {"gamma": torch.tensor(0.48 + 1e-4 * t, dtype=torch.float64)}  # noqa: E731
+    with pytest.warns(UserWarning, match=r"sim.compile=aot: this rollout's plant changed 4 times"):
+        fast, eager = _both(plant, controller, protocol, plant_schedule=schedule)
+    assert exported_only.builds == aot.MAX_BUILDS_PER_ROLLOUT
+    _same(fast, eager)
+
+
+class _LateState(SDSController):
+    """An SDS that sets a second episode buffer only from its second act on (inside the traced interval)."""
+
+    episode_keys = (*SDSController.episode_keys, "extra")
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)
+        self.register_buffer("extra", None)
+
+    def act(self, q, q_star, qdot=None, active=None):  # noqa: ANN001, ANN201
+        if self.q_prev is not None:
+            self.extra = q.clone()
+        return super().act(q, q_star, qdot=qdot, active=active)
+
+
+def test_aot_refuses_episode_state_set_inside_the_interval_and_leaks_nothing(exported_only):
+    plant, controller, protocol = _fig3_loop(2, _LateState)
+    with pytest.raises(RuntimeError, match=r"sim.compile=aot: .*_LateState sets its episode state \['extra'\]"):
+        rollout(plant, controller, protocol, record=False, compile="aot")
+    assert controller.extra is None and type(controller.w) is torch.Tensor  # no traced tensor left behind
 
 
 def test_aot_choice_and_refusal():
@@ -103,9 +188,9 @@ def test_aot_reuses_a_build_only_for_the_same_values(fresh_aot):
     # a second process (a new store) loads the library from the disk: no new file, the same numbers;
     # a damaged file in the cache is built again
     ROLLOUT._AOT = second = AotInterval(ROLLOUT.interval, n_tensors=12)
-    before = {p: p.stat().st_mtime_ns for p in cache_dir().glob("*.pt2")}
+    before = {p: p.stat().st_ino for p in cache_dir().glob("*.pt2")}  # a build would rename a new file in
     fast, eager = run(1.0, 1.2, "aot"), run(1.0, 1.2, False)
-    assert second.builds == 1 and {p: p.stat().st_mtime_ns for p in cache_dir().glob("*.pt2")} == before
+    assert second.builds == 1 and {p: p.stat().st_ino for p in cache_dir().glob("*.pt2")} == before
     torch.testing.assert_close(fast.phase_end_error_pct, eager.phase_end_error_pct, rtol=0, atol=PCT_TOL)
     for path in before:
         path.write_bytes(b"not a library")
@@ -117,8 +202,6 @@ def test_aot_reuses_a_build_only_for_the_same_values(fresh_aot):
 
 def test_the_disk_cache_keeps_the_most_recently_used(tmp_path, monkeypatch):
     import os
-
-    from sdsnet.sim import aot
 
     monkeypatch.setattr(aot, "MAX_CACHED", 2)
     files = [tmp_path / f"{i}.pt2" for i in range(4)]

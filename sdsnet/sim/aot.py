@@ -22,8 +22,11 @@ another graph and builds again, and a plant schedule that swaps the plant mid-ro
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import os
+import platform
+import types
 import uuid
 import warnings
 from collections.abc import Callable, Iterator
@@ -36,6 +39,7 @@ CACHE_ENV = "SDSNET_AOT_CACHE"
 AOT_OPTIONS = {"aot_inductor.use_runtime_constant_folding": True}  # folding 0-d constants at build time fails in 2.13
 _MAX_BUILT = 64  # intervals kept per process (plants x controllers x layouts)
 MAX_CACHED = 128  # libraries kept on disk (~2 MB each), the least recently used removed first
+MAX_BUILDS_PER_ROLLOUT = 4  # arm_grasp swaps in 3 plants; a drift would build at every instant
 
 
 def cache_dir() -> Path:
@@ -43,42 +47,89 @@ def cache_dir() -> Path:
     return Path(os.environ.get(CACHE_ENV) or Path.home() / ".cache" / "sdsnet" / "aot")
 
 
+_SCALARS = (bool, int, float, complex, str, bytes, type(None), torch.dtype, torch.device)
+_BY_IDENTITY = (type, types.ModuleType, types.FunctionType, types.MethodType, types.BuiltinFunctionType)
+_BY_IDENTITY += (functools.partial,)
+
+
+class _Same:
+    """A leaf compared by identity (a function, a class, an object without attributes to look into)."""
+
+    __slots__ = ("obj",)
+
+    def __init__(self, obj: object) -> None:
+        self.obj = obj
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _Same) and other.obj is self.obj
+
+    __hash__ = None
+
+
 def _leaves(obj: object, seen: set[int], skip: frozenset[str] = frozenset()) -> Iterator[object]:
-    """What an exported graph bakes in from ``obj``: its tensors (as themselves) and its Python values,
-    recursively through modules, sdsnet objects and containers; ``skip``: ``obj``'s own buffers left out."""
-    if isinstance(obj, Tensor) or obj is None or isinstance(obj, (bool, int, float, str, torch.dtype, torch.device)):
+    """What an exported graph may bake in from ``obj``: its tensors (as themselves) and its Python
+    values, recursively through every object's attributes and containers (what has no attributes to
+    look into is a ``_Same``, compared by identity); ``skip``: ``obj``'s own buffers left out."""
+    if isinstance(obj, (Tensor, *_SCALARS)):
         yield obj
         return
+    if isinstance(obj, (set, frozenset)) and all(isinstance(x, _SCALARS) for x in obj):
+        yield type(obj)
+        yield tuple(sorted(obj, key=repr))
+        return
+    if isinstance(obj, _BY_IDENTITY) or not hasattr(obj, "__dict__") and not isinstance(obj, (list, tuple, dict)):
+        yield _Same(obj)
+        return
     if id(obj) in seen:
+        yield _Same(obj)  # a second path to one object: the same object must be there again
         return
     seen.add(id(obj))
+    yield type(obj)
     if isinstance(obj, (list, tuple)):
+        yield len(obj)
         for item in obj:
             yield from _leaves(item, seen)
         return
-    if isinstance(obj, dict):
-        for key in sorted(obj, key=str):
-            if key not in skip:
-                yield str(key)
-                yield from _leaves(obj[key], seen)
-        return
-    yield type(obj)
-    if isinstance(obj, nn.Module) or type(obj).__module__.startswith("sdsnet"):
-        for key, value in sorted(vars(obj).items()):
-            yield key
+    items = obj.items() if isinstance(obj, dict) else vars(obj).items()
+    yield len(items)
+    for key, value in sorted(items, key=lambda kv: str(kv[0])):
+        if key not in skip:
+            yield str(key)
             yield from _leaves(value, seen, skip if key == "_buffers" else frozenset())
 
 
-class Fingerprint:
-    """What a plant and a controller hold, by value: copies of their tensors and their Python values.
+def _same_value(a: object, b: object) -> bool:
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, float) and a != a:  # NaN is NaN
+        return b != b
+    return bool(a == b)
 
-    ``matches(plant, controller)``: they hold the same now (the same types, numbers, flags, and
-    tensors of equal dtype, device, shape and values), so a graph exported from the ones fingerprinted
-    gives the same numbers for these, whether they are the same objects or new ones built alike.
+
+def _same_tensor(a: Tensor, b: Tensor) -> bool:
+    if a.dtype != b.dtype or a.device != b.device or a.shape != b.shape:
+        return False
+    if torch.equal(a, b):
+        return True
+    nan = a.is_floating_point() and torch.equal(a.isnan(), b.isnan())
+    return nan and torch.equal(a.nan_to_num(0.0), b.nan_to_num(0.0))
+
+
+class Fingerprint:
+    """What a plant and a controller hold that an exported graph depends on, by value.
+
+    The tensors the graph took as constants (``lifted``: their ids) are kept as copies and compared
+    by value (NaN equal to NaN); every other tensor — caches, learning-only state — by dtype, device
+    and shape; every Python number, flag and string by value; functions, classes and objects with no
+    attributes by identity. ``matches(plant, controller)``: a graph exported from the ones
+    fingerprinted gives the same numbers for these, the same objects or new ones built alike.
     """
 
-    def __init__(self, plant: object, controller: nn.Module) -> None:
-        self.leaves = [x.detach().clone() if isinstance(x, Tensor) else x for x in self._collect(plant, controller)]
+    def __init__(self, plant: object, controller: nn.Module, lifted: set[int]) -> None:
+        self.leaves = [
+            (x.detach().clone() if id(x) in lifted else (x.dtype, x.device, x.shape)) if isinstance(x, Tensor) else x
+            for x in self._collect(plant, controller)
+        ]
 
     @staticmethod
     def _collect(plant: object, controller: nn.Module) -> list[object]:
@@ -89,12 +140,12 @@ class Fingerprint:
         if len(now) != len(self.leaves):
             return False
         for a, b in zip(now, self.leaves):
-            if type(a) is not type(b):
-                return False
-            if isinstance(b, Tensor):
-                if a.dtype != b.dtype or a.device != b.device or a.shape != b.shape or not torch.equal(a, b):
+            if isinstance(a, Tensor):
+                if isinstance(b, Tensor) and not _same_tensor(a, b):
                     return False
-            elif a != b:
+                if not isinstance(b, Tensor) and b != (a.dtype, a.device, a.shape):
+                    return False
+            elif isinstance(b, Tensor) or not _same_value(a, b):
                 return False
         return True
 
@@ -112,14 +163,17 @@ class _Bound(nn.Module):
         fn, plant, controller, keys, statics = self._fixed
         n_state = len(keys)
         loop, state = tensors[: len(tensors) - n_state], tensors[len(tensors) - n_state :]
-        saved = {key: controller._buffers[key] for key in keys}
+        saved = {key: controller._buffers.get(key) for key in controller.episode_keys}
         try:
             for key, value in zip(keys, state):
                 controller._buffers[key] = value
             out = fn(plant, controller, *loop, *statics)
             new_state = tuple(controller._buffers[key] for key in keys)
+            late = [k for k in controller.episode_keys if k not in keys and controller._buffers.get(k) is not None]
         finally:
-            controller._buffers.update(saved)
+            controller._buffers.update(saved)  # every episode key, the unset ones too: nothing traced stays
+        if late:
+            raise ValueError(f"{type(controller).__name__} sets its episode state {late} inside the interval")
         return (*out, *new_state)
 
 
@@ -127,10 +181,26 @@ def _meta(x: Tensor | None) -> tuple:
     return None if x is None else (tuple(x.shape), x.stride(), str(x.dtype), str(x.device))
 
 
+def _device_index(metas: tuple) -> int:
+    """The CUDA device the inputs are on (-1: none, the CPU)."""
+    devices = {m[3] for m in (*metas[0], *metas[1]) if m is not None and m[3].startswith("cuda")}
+    return torch.device(min(devices)).index or 0 if devices else -1
+
+
+def _machine(metas: tuple) -> str:
+    """What a library is built for beyond the graph: the CPU's architecture and vector ISA, the GPU's."""
+    from torch._inductor.cpu_vec_isa import pick_vec_isa
+
+    index = _device_index(metas)
+    gpu = f"cuda {torch.version.cuda} sm {torch.cuda.get_device_capability(index)}" if index >= 0 else "cpu"
+    return f"{platform.machine()}|{pick_vec_isa()}|{gpu}"
+
+
 def _package_key(program: torch.export.ExportedProgram, metas: tuple) -> str:
     digest = hashlib.sha256()
     named = [f"{x.__module__}.{x.__qualname__}" if callable(x) else x for x in metas[-1]]  # no addresses
-    digest.update(f"{torch.__version__}|{sorted(AOT_OPTIONS.items())}|{metas[:-1]}|{named}|".encode())
+    digest.update(f"{torch.__version__}|{_machine(metas)}|{sorted(AOT_OPTIONS.items())}|".encode())
+    digest.update(f"{metas[:-1]}|{named}|".encode())
     digest.update(program.graph_module.code.encode())
     for name, value in sorted({**program.constants, **program.state_dict}.items()):
         if isinstance(value, Tensor):
@@ -147,7 +217,7 @@ def _build(program: torch.export.ExportedProgram, metas: tuple) -> Callable[[lis
     path = folder / f"{_package_key(program, metas)}.pt2"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)  # torch 2.13's own pytree deprecation, once per load
-        return _build_or_load(program, path)
+        return _build_or_load(program, path, _device_index(metas))
 
 
 def _prune(folder: Path, keep: Path) -> None:
@@ -158,10 +228,10 @@ def _prune(folder: Path, keep: Path) -> None:
             old.unlink(missing_ok=True)
 
 
-def _build_or_load(program: torch.export.ExportedProgram, path: Path) -> Callable[[list[Tensor]], list[Tensor]]:
+def _build_or_load(program: torch.export.ExportedProgram, path: Path, device: int) -> Callable[[list], list]:
     if path.exists():
         try:
-            run = torch._inductor.aoti_load_package(str(path)).loader.run
+            run = torch._inductor.aoti_load_package(str(path), device_index=device).loader.run
             os.utime(path)  # recently used: the last to be pruned
             return run
         except Exception:  # noqa: BLE001 - a damaged or foreign file in the cache: built again below
@@ -177,7 +247,7 @@ def _build_or_load(program: torch.export.ExportedProgram, path: Path) -> Callabl
             with contextlib.suppress(FileNotFoundError):
                 tmp.unlink()
         _prune(folder, keep=path)
-    return torch._inductor.aoti_load_package(str(path)).loader.run
+    return torch._inductor.aoti_load_package(str(path), device_index=device).loader.run
 
 
 class AotInterval:
@@ -193,7 +263,9 @@ class AotInterval:
     the first two calls after ``start()`` (a rollout) and ``new_phase()`` (new set-point tensors) and
     whenever the plant or controller object changes; between those the loop feeds the kernel its own
     outputs. A kernel built for other plant and controller objects is reused where they hold the same
-    values (``Fingerprint``, compared once per rollout and object pair).
+    values (``Fingerprint``, compared once per rollout and object pair). A rollout that would build
+    more than ``MAX_BUILDS_PER_ROLLOUT`` kernels (a plant schedule that changes a parameter at every
+    instant, such as a drift) runs its remaining intervals eagerly, with a warning.
     """
 
     def __init__(self, fn: Callable, n_tensors: int) -> None:
@@ -202,17 +274,19 @@ class AotInterval:
         self._last: list | None = None
         self._rollout, self._check = 0, 2
         self.builds = 0  # intervals exported and then built, or loaded from the disk cache
+        self._rollout_builds, self._eager_rest = 0, False
 
     def start(self) -> None:
         """A new rollout: the plant's and controller's contents are compared again before use."""
         self._rollout += 1
         self._check, self._last = 2, None
+        self._rollout_builds, self._eager_rest = 0, False
 
     def new_phase(self) -> None:
         """New input tensors (set-point, scale, counters): their layout is compared again."""
         self._check = 2
 
-    def _lookup(self, plant: object, controller: nn.Module, loop: tuple, statics: tuple) -> list:
+    def _lookup(self, plant: object, controller: nn.Module, loop: tuple, statics: tuple) -> list | None:
         keys = tuple(k for k in controller.episode_keys if controller._buffers.get(k) is not None)
         metas = (tuple(_meta(x) for x in loop), tuple(_meta(controller._buffers[k]) for k in keys), statics)
         for entry in self._built:
@@ -223,7 +297,14 @@ class AotInterval:
             if entry[3].matches(plant, controller):
                 entry[0], entry[1], entry[6] = plant, controller, self._rollout
                 return entry
-        fingerprint = Fingerprint(plant, controller)
+        if self._rollout_builds >= MAX_BUILDS_PER_ROLLOUT:
+            warnings.warn(
+                f"sim.compile=aot: this rollout's plant changed {MAX_BUILDS_PER_ROLLOUT} times (a build each); "
+                "its remaining intervals run eagerly (sim.compile=true follows changing parameters without rebuilds)",
+                stacklevel=3,
+            )
+            return None
+        self._rollout_builds += 1
         example = (*loop, *(controller._buffers[k] for k in keys))
         bound = _Bound(self.fn, plant, controller, keys, statics)
         try:
@@ -238,16 +319,22 @@ class AotInterval:
                 "use sim.compile=true (torch.compile) or false"
             ) from error
         self.builds += 1
-        entry = [plant, controller, metas, fingerprint, keys, run, self._rollout]
+        lifted = {id(t) for t in (*program.constants.values(), *program.state_dict.values()) if isinstance(t, Tensor)}
+        entry = [plant, controller, metas, Fingerprint(plant, controller, lifted), keys, run, self._rollout]
         self._built = [*self._built[-(_MAX_BUILT - 1) :], entry]
         return entry
 
     def __call__(self, plant: object, controller: nn.Module, *args: object) -> tuple[Tensor, ...]:
+        if self._eager_rest:
+            return self.fn(plant, controller, *args)
         loop, statics = args[: self.n_tensors], args[self.n_tensors :]
         last = self._last
         if self._check or last is None or last[0] is not plant or last[1] is not controller:
             last = self._last = self._lookup(plant, controller, loop, statics)
             self._check = max(0, self._check - 1)
+            if last is None:
+                self._eager_rest = True
+                return self.fn(plant, controller, *args)
         keys, run = last[4], last[5]
         buffers = controller._buffers
         inputs = [x for x in loop if x is not None] if loop[-1] is None else list(loop)  # a None: no noise
