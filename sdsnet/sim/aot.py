@@ -10,13 +10,15 @@ fast as under ``torch.compile``.
 
 Paid once: a build takes ~15-25 s; the library (~2 MB) is kept on disk (``$SDSNET_AOT_CACHE``,
 default ``~/.cache/sdsnet/aot``, the ``MAX_CACHED`` most recently used) under a hash of the exported
-graph, its constants and the torch version, so a second process only exports (~1-3 s) and loads it.
-In a process a built interval is reused for any plant and controller that hold the same values
-(``Fingerprint``: every tensor, Python number, flag and string in them, compared once per rollout),
-the same objects or new ones built alike. The controller's episode state — for SDS ``w``, ``q_prev``
+graph, its constants, the torch version and the machine (CPU vector ISA, GPU), so a second process
+only exports (~1-3 s) and loads it. In a process a built interval is reused for any plant and
+controller that hold the same values (``Fingerprint``: the tensors the graph took as constants, and
+every Python number, flag and string in them, compared once per rollout), the same objects or new
+ones built alike. The controller's episode state — for SDS ``w``, ``q_prev``
 and the gain Λ — is an input, so another Λ reuses the build; another plant or model parameter is
 another graph and builds again, and a plant schedule that swaps the plant mid-rollout
-(``plant_schedule``) builds one interval per plant it swaps in.
+(``plant_schedule``) builds one interval per plant it swaps in, up to ``MAX_BUILDS_PER_ROLLOUT``
+(after that the rollout's remaining intervals run eagerly, with a warning).
 """
 
 from __future__ import annotations
