@@ -117,10 +117,11 @@ def test_aot_follows_an_in_place_change_of_a_baked_constant(exported_only):
     assert not torch.equal(again.phase_end_error_pct, fast.phase_end_error_pct)
 
 
-def test_aot_runs_a_drifting_plant_eagerly_after_a_few_builds(exported_only):
+def test_aot_runs_a_drifting_plant_eagerly_after_a_few_builds(exported_only, monkeypatch):
+    monkeypatch.setattr(aot, "MAX_BUILDS_PER_ROLLOUT", 2)  # (4 by default: two exports saved here)
     plant, controller, protocol = _fig3_loop(2)
     schedule = lambda t: {"gamma": torch.tensor(0.48 + 1e-4 * t, dtype=torch.float64)}  # noqa: E731
-    with pytest.warns(UserWarning, match=r"sim.compile=aot: this rollout's plant changed 4 times"):
+    with pytest.warns(UserWarning, match=r"sim.compile=aot: this rollout's plant changed 2 times"):
         fast, eager = _both(plant, controller, protocol, plant_schedule=schedule)
     assert exported_only.builds == aot.MAX_BUILDS_PER_ROLLOUT
     _same(fast, eager)
