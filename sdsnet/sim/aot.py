@@ -24,6 +24,7 @@ another graph and builds again, and a plant schedule that swaps the plant mid-ro
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import hashlib
 import os
@@ -185,7 +186,7 @@ def _meta(x: Tensor | None) -> tuple:
 
 def _device_index(metas: tuple) -> int:
     """The CUDA device the inputs are on (-1: none, the CPU)."""
-    devices = {m[3] for m in (*metas[0], *metas[1]) if m is not None and m[3].startswith("cuda")}
+    devices = {m[3] for m in (*metas[0], *metas[2]) if m is not None and m[3].startswith("cuda")}
     return torch.device(min(devices)).index or 0 if devices else -1
 
 
@@ -252,6 +253,20 @@ def _build_or_load(program: torch.export.ExportedProgram, path: Path, device: in
     return torch._inductor.aoti_load_package(str(path), device_index=device).loader.run
 
 
+@dataclasses.dataclass(eq=False)
+class _Built:
+    """One built interval: the plant and controller it last ran for (in rollout ``rollout``), what it
+    was built for (``metas``: input layouts, episode keys, static arguments; ``fingerprint``), and its runner."""
+
+    plant: object
+    controller: nn.Module
+    metas: tuple
+    keys: tuple[str, ...]
+    fingerprint: Fingerprint
+    run: Callable[[list[Tensor]], list[Tensor]]
+    rollout: int
+
+
 class AotInterval:
     """A drop-in for ``sdsnet.sim.rollout.interval`` that runs it as an AOTInductor-built kernel.
 
@@ -272,8 +287,8 @@ class AotInterval:
 
     def __init__(self, fn: Callable, n_tensors: int) -> None:
         self.fn, self.n_tensors = fn, n_tensors
-        self._built: list[list] = []  # [plant, controller, metas, fingerprint, keys, run, rollout]: last matched
-        self._last: list | None = None
+        self._built: list[_Built] = []
+        self._last: _Built | None = None
         self._rollout, self._check = 0, 2
         self.builds = 0  # intervals exported and then built, or loaded from the disk cache
         self._rollout_builds, self._eager_rest = 0, False
@@ -288,17 +303,18 @@ class AotInterval:
         """New input tensors (set-point, scale, counters): their layout is compared again."""
         self._check = 2
 
-    def _lookup(self, plant: object, controller: nn.Module, loop: tuple, statics: tuple) -> list | None:
+    def _lookup(self, plant: object, controller: nn.Module, loop: tuple, statics: tuple) -> _Built | None:
         keys = tuple(k for k in controller.episode_keys if controller._buffers.get(k) is not None)
-        metas = (tuple(_meta(x) for x in loop), tuple(_meta(controller._buffers[k]) for k in keys), statics)
-        for entry in self._built:
-            if entry[2] != metas or entry[4] != keys:
+        state = tuple(_meta(controller._buffers[k]) for k in keys)
+        metas = (tuple(_meta(x) for x in loop), keys, state, statics)
+        for built in self._built:
+            if built.metas != metas:
                 continue
-            if entry[0] is plant and entry[1] is controller and entry[6] == self._rollout:
-                return entry
-            if entry[3].matches(plant, controller):
-                entry[0], entry[1], entry[6] = plant, controller, self._rollout
-                return entry
+            if built.plant is plant and built.controller is controller and built.rollout == self._rollout:
+                return built
+            if built.fingerprint.matches(plant, controller):
+                built.plant, built.controller, built.rollout = plant, controller, self._rollout
+                return built
         if self._rollout_builds >= MAX_BUILDS_PER_ROLLOUT:
             warnings.warn(
                 f"sim.compile=aot: this rollout's plant changed {MAX_BUILDS_PER_ROLLOUT} times (a build each); "
@@ -322,22 +338,22 @@ class AotInterval:
             ) from error
         self.builds += 1
         lifted = {id(t) for t in (*program.constants.values(), *program.state_dict.values()) if isinstance(t, Tensor)}
-        entry = [plant, controller, metas, Fingerprint(plant, controller, lifted), keys, run, self._rollout]
-        self._built = [*self._built[-(_MAX_BUILT - 1) :], entry]
-        return entry
+        built = _Built(plant, controller, metas, keys, Fingerprint(plant, controller, lifted), run, self._rollout)
+        self._built = [*self._built[-(_MAX_BUILT - 1) :], built]
+        return built
 
     def __call__(self, plant: object, controller: nn.Module, *args: object) -> tuple[Tensor, ...]:
         if self._eager_rest:
             return self.fn(plant, controller, *args)
         loop, statics = args[: self.n_tensors], args[self.n_tensors :]
         last = self._last
-        if self._check or last is None or last[0] is not plant or last[1] is not controller:
+        if self._check or last is None or last.plant is not plant or last.controller is not controller:
             last = self._last = self._lookup(plant, controller, loop, statics)
             self._check = max(0, self._check - 1)
             if last is None:
                 self._eager_rest = True
                 return self.fn(plant, controller, *args)
-        keys, run = last[4], last[5]
+        keys, run = last.keys, last.run
         buffers = controller._buffers
         inputs = [x for x in loop if x is not None] if loop[-1] is None else list(loop)  # a None: no noise
         inputs += [buffers[k] for k in keys]
