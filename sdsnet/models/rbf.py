@@ -148,7 +148,7 @@ class RBFInverse(LearnedInverse):
         x = self._location(q, qdot)
         act = self._activation(x)
         if self.input == "affine":
-            z = torch.cat((qdot / self.qdot_scale, torch.ones_like(qdot[:, :1])), dim=-1)
+            z = self._regressor(qdot)
             phi = act[:, :, None] * z[:, None, :]
         elif self.local == "linear":
             rel = (x[:, None, :] - self.centres[None]) / self.sigma[None, :, None]
@@ -157,7 +157,20 @@ class RBFInverse(LearnedInverse):
             phi = act[:, :, None]
         return phi.reshape(x.shape[0], self.features), act
 
+    def _regressor(self, qdot: Tensor) -> Tensor:
+        """The affine input's ``z = [q̇/qdot_scale, 1]``: ``(B, n + 1)``, the same for every unit."""
+        return torch.cat((qdot / self.qdot_scale, torch.ones_like(qdot[:, :1])), dim=-1)
+
+    def _affine_output(self, act: Tensor, z: Tensor, weight: Tensor) -> Tensor:
+        """``u_m = Σ_a z_a Σ_i φ̄_i W[m, i, a]`` of activations ``act: (B, N)`` and regressors ``z: (B, p)``:
+        ``(B, m)`` — ``Φ Wᵀ`` without the ``(B, N·p)`` features (one ``(B, N)·(N, m·p)`` product)."""
+        units, p = act.shape[1], self.z_dim
+        per_unit = weight.view(self.m, units, p).permute(1, 0, 2).reshape(units, self.m * p)
+        return ((act @ per_unit).view(-1, self.m, p) * z[:, None, :]).sum(-1)
+
     def forward(self, q: Tensor, qdot: Tensor) -> Tensor:
+        if self.input == "affine":
+            return self._affine_output(self._activation(self._location(q, qdot)), self._regressor(qdot), self.weight)
         phi, _ = self._features(q, qdot)
         return phi @ self.weight.T
 
@@ -224,6 +237,9 @@ class RBFInverse(LearnedInverse):
         self.mass.mul_(self.forgetting)
         for start in range(0, q.shape[0], CHUNK_ROWS):
             rows = slice(start, start + CHUNK_ROWS)
+            if self.input == "affine":  # the products with Φ = φ̄ ⊗ z, without Φ
+                sq_err = sq_err + self._affine_chunk(q[rows], qdot[rows], u[rows], learn_w[rows], stat_w[rows], step)
+                continue
             phi, act = self._features(q[rows], qdot[rows])
             err = u[rows] - phi @ self.weight.T
             sq_err = sq_err + (err.pow(2) * stat_w[rows]).sum()
@@ -240,6 +256,37 @@ class RBFInverse(LearnedInverse):
         else:
             self.weight.add_(step * (self.lr / inside.sum().clamp(min=1)))
         return {"loss": sq_err / (valid.sum() * u.shape[-1])}
+
+    def _affine_chunk(
+        self, q: Tensor, qdot: Tensor, u: Tensor, learn_w: Tensor, stat_w: Tensor, step: Tensor
+    ) -> Tensor:
+        """``_step``'s sums over one chunk of rows for the affine input, from ``φ̄: (b, N)`` and ``z: (b, p)``
+        (``Φ_b = φ̄_b ⊗ z_b``, feature ``i·p + a``): the error before the step, the mass, and the RLS
+        statistics ``ΦᵀΦ`` (``[(i, a), (j, c)] = Σ_b φ̄_bi φ̄_bj z_ba z_bc``, one ``(N, b)·(b, K·N)`` product
+        over the K = p(p+1)/2 pairs a ≤ c, a third fewer operations than ``ΦᵀΦ``) and ``ΦᵀU``, or the
+        NLMS ``step``; returns the chunk's weighted squared error."""
+        act = self._activation(self._location(q, qdot))
+        z = self._regressor(qdot)
+        units, p, rows = act.shape[1], self.z_dim, act.shape[0]
+        err = u - self._affine_output(act, z, self.weight)
+        self.mass.add_((act * learn_w).sum(0))
+        if self.update_kind == "rls":
+            pairs = [(a, c) for a in range(p) for c in range(a, p)]
+            zz = torch.stack([z[:, a] * z[:, c] for a, c in pairs], dim=1) * learn_w  # (b, K)
+            blocks = (act.T @ (zz[:, :, None] * act[:, None, :]).reshape(rows, -1)).view(units, len(pairs), units)
+            gram = self.gram.view(units, p, units, p)
+            for k, (a, c) in enumerate(pairs):
+                gram[:, a, :, c] += blocks[:, k]
+                if a != c:
+                    gram[:, c, :, a] += blocks[:, k].T
+            zu = (z[:, :, None] * (u * learn_w)[:, None, :]).reshape(rows, -1)  # (b, p·m)
+            self.moment.add_((act.T @ zu).view(units * p, self.m))
+        else:
+            norm = act.pow(2).sum(-1, keepdim=True) * z.pow(2).sum(-1, keepdim=True)  # ‖Φ_b‖² ≥ 1/N
+            g = err / norm * learn_w  # (b, m)
+            per_unit = act.T @ (g[:, :, None] * z[:, None, :]).reshape(rows, -1)  # (N, m·p)
+            step.add_(per_unit.view(units, self.m, p).permute(1, 0, 2).reshape(self.m, -1))
+        return (err.pow(2) * stat_w).sum()
 
     def _undo_init(self, kept: Tensor, state: Tensor) -> None:
         """A rejected first step: the generator and the host copy of ``initialised`` go back too."""
