@@ -500,3 +500,36 @@ def test_rbf_reuses_its_activations_only_while_they_are_the_same():
     net(q, qdot)
     net.centres.add_(0.01)  # the centres changed in place: the kept φ̄ no longer holds
     assert torch.equal(net(q, qdot), fresh(q, qdot)) and not torch.equal(fresh(q, qdot), first)
+
+
+@pytest.mark.parametrize("case", ["first", "retried", "all_fail"])
+def test_rbf_solve_compiled_makes_the_eager_choices(case):
+    """The RLS solve under torch.compile (``torch.cond`` instead of the eager loop's host reads) picks the
+    same ridge: the first factorisation, a later one after the first failed (gram − 0.05 on a diagonal
+    entry, ridge 0.01: the second ridge, 0.1, factorises), or none (a NaN statistic: the weights stay)."""
+    torch._dynamo.reset()
+    runs = {}
+    for mode in ("eager", "compiled"):
+        net = RBFInverse(2, 1, [0.0, 0.0], [1.0, 1.0], units=4, ridge=1e-2)
+        gen = torch.Generator().manual_seed(0)
+        feats = torch.rand(40, net.features, generator=gen, dtype=torch.float64)
+        with torch.no_grad():
+            net.gram.copy_(feats.T @ feats)
+            net.moment.copy_(feats.T @ torch.rand(40, 1, generator=gen, dtype=torch.float64))
+            net.weight.fill_(0.25)
+            if case == "retried":
+                net.gram.copy_(torch.diag(torch.full((net.features,), -0.05, dtype=torch.float64)) + 1e-3 * net.gram)
+            if case == "all_fail":
+                net.gram[0, 0] = math.nan
+        solve = net._solve if mode == "eager" else torch.compile(net._solve, dynamic=False, fullgraph=True)
+        solve()
+        runs[mode] = net.weight.clone()
+    eye = torch.eye(runs["eager"].shape[1], dtype=torch.float64)
+    if case == "all_fail":
+        assert torch.equal(runs["eager"], torch.full_like(runs["eager"], 0.25))
+    else:  # the first ridge whose factorisation succeeds: 0.01, or 0.1 where 0.01 fails
+        ridge = 1e-2 if case == "first" else 1e-1
+        assert (int(torch.linalg.cholesky_ex(net.gram + 1e-2 * eye)[1]) == 0) == (case == "first")
+        expected = torch.linalg.solve(net.gram + ridge * eye, net.moment).T
+        torch.testing.assert_close(runs["eager"], expected, rtol=1e-9, atol=1e-12)
+    torch.testing.assert_close(runs["compiled"], runs["eager"], rtol=1e-12, atol=1e-14)

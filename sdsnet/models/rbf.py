@@ -203,6 +203,10 @@ class RBFInverse(LearnedInverse):
         jitter = torch.full((), self.ridge, dtype=self.gram.dtype, device=self.gram.device)
         floor = torch.finfo(self.gram.dtype).eps * self.gram.diagonal().abs().max()
         chol, info = torch.linalg.cholesky_ex(self.gram + torch.maximum(jitter, floor) * eye)
+        if torch.compiler.is_compiling():  # the same choices without a host read: no graph break
+            solved = torch.cond(info == 0, self._solved, self._solved_after_retries, (chol, jitter, floor, eye))
+            self.weight.copy_(solved)
+            return
         for _ in range(7):
             if int(info) == 0:
                 break
@@ -212,6 +216,23 @@ class RBFInverse(LearnedInverse):
         if int(info) == 0:
             self.weight.copy_(torch.cholesky_solve(self.moment, chol).T)
         # else every factorisation failed (e.g. non-finite statistics): keep the previous weights
+
+    def _solved(self, chol: Tensor, jitter: Tensor, floor: Tensor, eye: Tensor) -> Tensor:
+        """``_solve``'s weights from the first factorisation ``chol`` (compiled: a branch of ``torch.cond``)."""
+        return torch.cholesky_solve(self.moment, chol).T
+
+    def _solved_after_retries(self, chol: Tensor, jitter: Tensor, floor: Tensor, eye: Tensor) -> Tensor:
+        """``_solve``'s retries as tensor operations (compiled, taken when the first factorisation failed):
+        the weights of the first ridge (tenfold each time, 7 more) whose factorisation succeeds, else the
+        previous weights."""
+        weight, done = self.weight.clone(), torch.zeros((), dtype=torch.bool, device=self.weight.device)
+        for _ in range(7):
+            jitter, floor = jitter * 10.0, floor * 10.0
+            chol, info = torch.linalg.cholesky_ex(self.gram + torch.maximum(jitter, floor) * eye)
+            success = (info == 0) & ~done
+            weight = torch.where(success, torch.cholesky_solve(self.moment, chol).T, weight)
+            done = done | success
+        return weight
 
     def learn(self, q: Tensor, qdot: Tensor, u: Tensor, mask: Tensor | None = None) -> dict[str, Tensor]:
         """One ``_step`` from the pairs whose location lies in the region box (``learn_in_region``)."""
