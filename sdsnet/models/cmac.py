@@ -121,25 +121,18 @@ class CMACInverse(LearnedInverse):
         return flat
 
     def _active(self, q: Tensor, qdot: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """Active cells ``(B, C)``, the regressor ``z: (B, p)`` (the same in every tiling) and tile
-        coordinates ``(B, C, dim)``."""
+        """Active cells ``(B, C)``, regressors ``z: (B, C, p)`` and tile coordinates ``(B, C, dim)``."""
         x = self._location(q, qdot).clamp(0.0, 1.0)
         coords = self._tiles(x)
         if self.input == "affine":
             z = torch.cat((qdot / self.qdot_scale, torch.ones_like(qdot[:, :1])), dim=-1)
         else:
             z = torch.ones_like(x[:, :1])
-        return self._index(coords, self.dim), z, coords
-
-    def _output(self, cells: Tensor, z: Tensor) -> Tensor:
-        """``u = (Σ_k W[a_k]) z``: the active cells' blocks summed over the tilings, then applied to ``z``
-        (z is the same in every tiling): ``(B, m)``. The blocks are read as rows of ``m·p`` values."""
-        blocks = self.weight.view(self.cells, -1)[cells].sum(1)  # (B, m·p)
-        return (blocks.view(-1, self.m, self.z_dim) * z[:, None, :]).sum(-1)
+        return self._index(coords, self.dim), z[:, None, :].expand(-1, self.tilings, -1), coords
 
     def forward(self, q: Tensor, qdot: Tensor) -> Tensor:
         cells, z, _ = self._active(q, qdot)
-        return self._output(cells, z)
+        return torch.einsum("bcmp,bcp->bm", self.weight[cells], z)
 
     # ----------------------------------------------------------------------------- learning
     def learn(self, q: Tensor, qdot: Tensor, u: Tensor, mask: Tensor | None = None) -> dict[str, Tensor]:
@@ -153,24 +146,21 @@ class CMACInverse(LearnedInverse):
         seen = self._index(coords, self.n).reshape(-1)
         self.journal(self.weight, flat)
         self.journal(self.visits, seen)
-        err = u - self._output(cells, z)
+        err = u - torch.einsum("bcmp,bcp->bm", self.weight[cells], z)
         learn_w = inside.to(u.dtype)
-        # each sample's step (the same in its C cells), as rows of m·p values; pairs not learnt from move nothing
-        step = (self.beta / self.tilings) * err[:, :, None] * (z / z.pow(2).sum(-1, keepdim=True))[:, None, :]
-        step = (step * learn_w[:, None, None]).reshape(-1, 1, self.m * self.z_dim).expand(-1, self.tilings, -1)
-        step = step.reshape(-1, self.m * self.z_dim)
+        step = (self.beta / self.tilings) * err[:, None, :, None] * (z / z.pow(2).sum(-1, keepdim=True))[:, :, None, :]
+        step = step * learn_w[:, None, None, None]  # pairs not learnt from move nothing
         hit = learn_w[:, None].expand(-1, self.tilings).reshape(-1)
-        weight = self.weight.view(self.cells, -1)
         if self.cells <= 4 * flat.numel():  # a table about the batch's size: sum per cell in place
-            total = torch.zeros_like(weight).index_add_(0, flat, step)
+            total = torch.zeros_like(self.weight).index_add_(0, flat, step.reshape(-1, self.m, self.z_dim))
             hits = torch.zeros(self.cells, dtype=u.dtype, device=u.device).index_add_(0, flat, hit)
-            weight.add_(total / hits.clamp(min=1.0)[:, None])
+            self.weight.add_(total / hits.clamp(min=1.0)[:, None, None])
         else:  # a large (hashed) table: only the cells this batch hit
             used, slot = torch.unique(flat, return_inverse=True)
-            total = torch.zeros(used.shape[0], weight.shape[1], dtype=u.dtype, device=u.device)
-            total.index_add_(0, slot, step)
+            total = torch.zeros(used.shape[0], self.m, self.z_dim, dtype=u.dtype, device=u.device)
+            total.index_add_(0, slot, step.reshape(-1, self.m, self.z_dim))
             hits = torch.zeros(used.shape[0], dtype=u.dtype, device=u.device).index_add_(0, slot, hit)
-            weight.index_add_(0, used, total / hits.clamp(min=1.0)[:, None])
+            self.weight.index_add_(0, used, total / hits.clamp(min=1.0)[:, None, None])
         self.visits.index_add_(0, seen, hit.to(self.visits.dtype))
         sq = err.pow(2) * valid.to(u.dtype)[:, None]
         return {"loss": sq.sum() / (valid.sum() * self.m)}
