@@ -533,3 +533,29 @@ def test_rbf_solve_compiled_makes_the_eager_choices(case):
         expected = torch.linalg.solve(net.gram + ridge * eye, net.moment).T
         torch.testing.assert_close(runs["eager"], expected, rtol=1e-9, atol=1e-12)
     torch.testing.assert_close(runs["compiled"], runs["eager"], rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("update", ["rls", "lms"])
+def test_rbf_affine_update_equals_the_feature_matrix_formulas(update):
+    """The affine RBF's output and update work from φ̄ and z without the (B, N·p) features Φ = φ̄ ⊗ z; they
+    equal the formulas over Φ to rounding: u = Φ Wᵀ, ΦᵀΦ and ΦᵀU (RLS), W + lr·mean_b e_b Φ_bᵀ/‖Φ_b‖² (NLMS)."""
+    net = RBFInverse(2, 2, [0.0, 0.0], [1.0, 1.0], update=update, qdot_scale=0.05, lr=0.5)
+    gen = torch.Generator().manual_seed(3)
+    q = torch.rand(300, 2, generator=gen, dtype=F64)
+    qdot = 0.05 * torch.randn(300, 2, generator=gen, dtype=F64)
+    u = torch.randn(300, 2, generator=gen, dtype=F64)
+    with torch.no_grad():
+        net.weight.copy_(torch.randn(net.weight.shape, generator=gen, dtype=F64))
+    w0 = net.weight.clone()
+    phi, _ = net._features(q, qdot)  # (B, N·p), the reference features
+    torch.testing.assert_close(net(q, qdot), phi @ w0.T, rtol=0, atol=1e-13)
+    net.update(q, qdot, u)
+    if update == "rls":
+        torch.testing.assert_close(net.gram, phi.T @ phi, rtol=0, atol=1e-12)
+        torch.testing.assert_close(net.moment, phi.T @ u, rtol=0, atol=1e-12)
+        eye = torch.eye(net.features, dtype=F64)
+        torch.testing.assert_close(net.weight, torch.linalg.solve(phi.T @ phi + 1e-2 * eye, phi.T @ u).T)
+    else:
+        err = u - phi @ w0.T
+        step = (err / phi.pow(2).sum(-1, keepdim=True)).T @ phi * (0.5 / q.shape[0])
+        torch.testing.assert_close(net.weight - w0, step, rtol=1e-9, atol=1e-13)
