@@ -144,7 +144,9 @@ class RBFInverse(LearnedInverse):
         return act
 
     def _features(self, q: Tensor, qdot: Tensor) -> tuple[Tensor, Tensor]:
-        """``(Φ: (B, F), φ̄: (B, N))``."""
+        """``(Φ: (B, F), φ̄: (B, N))``, feature ``i·p + a`` = ``φ̄_i z_a``. The generic input learns and
+        predicts with Φ; the affine input's ``z`` is the same for every unit, so its output and update
+        work from ``φ̄`` and ``z`` without building Φ (``_affine_output``, ``_affine_chunk``)."""
         x = self._location(q, qdot)
         act = self._activation(x)
         if self.input == "affine":
@@ -161,16 +163,16 @@ class RBFInverse(LearnedInverse):
         """The affine input's ``z = [q̇/qdot_scale, 1]``: ``(B, n + 1)``, the same for every unit."""
         return torch.cat((qdot / self.qdot_scale, torch.ones_like(qdot[:, :1])), dim=-1)
 
-    def _affine_output(self, act: Tensor, z: Tensor, weight: Tensor) -> Tensor:
+    def _affine_output(self, act: Tensor, z: Tensor) -> Tensor:
         """``u_m = Σ_a z_a Σ_i φ̄_i W[m, i, a]`` of activations ``act: (B, N)`` and regressors ``z: (B, p)``:
         ``(B, m)`` — ``Φ Wᵀ`` without the ``(B, N·p)`` features (one ``(B, N)·(N, m·p)`` product)."""
         units, p = act.shape[1], self.z_dim
-        per_unit = weight.view(self.m, units, p).permute(1, 0, 2).reshape(units, self.m * p)
+        per_unit = self.weight.view(self.m, units, p).permute(1, 0, 2).reshape(units, self.m * p)
         return ((act @ per_unit).view(-1, self.m, p) * z[:, None, :]).sum(-1)
 
     def forward(self, q: Tensor, qdot: Tensor) -> Tensor:
         if self.input == "affine":
-            return self._affine_output(self._activation(self._location(q, qdot)), self._regressor(qdot), self.weight)
+            return self._affine_output(self._activation(self._location(q, qdot)), self._regressor(qdot))
         phi, _ = self._features(q, qdot)
         return phi @ self.weight.T
 
@@ -218,7 +220,8 @@ class RBFInverse(LearnedInverse):
         # else every factorisation failed (e.g. non-finite statistics): keep the previous weights
 
     def _solved(self, chol: Tensor, jitter: Tensor, floor: Tensor, eye: Tensor) -> Tensor:
-        """``_solve``'s weights from the first factorisation ``chol`` (compiled: a branch of ``torch.cond``)."""
+        """``_solve``'s weights from the first factorisation ``chol`` (compiled: a branch of ``torch.cond``,
+        which gives both branches the same operands; this one needs only ``chol``)."""
         return torch.cholesky_solve(self.moment, chol).T
 
     def _solved_after_retries(self, chol: Tensor, jitter: Tensor, floor: Tensor, eye: Tensor) -> Tensor:
@@ -256,32 +259,37 @@ class RBFInverse(LearnedInverse):
             self.gram.mul_(self.forgetting)
             self.moment.mul_(self.forgetting)
         self.mass.mul_(self.forgetting)
+        chunk = self._affine_chunk if self.input == "affine" else self._feature_chunk
         for start in range(0, q.shape[0], CHUNK_ROWS):
             rows = slice(start, start + CHUNK_ROWS)
-            if self.input == "affine":  # the products with Φ = φ̄ ⊗ z, without Φ
-                sq_err = sq_err + self._affine_chunk(q[rows], qdot[rows], u[rows], learn_w[rows], stat_w[rows], step)
-                continue
-            phi, act = self._features(q[rows], qdot[rows])
-            err = u[rows] - phi @ self.weight.T
-            sq_err = sq_err + (err.pow(2) * stat_w[rows]).sum()
-            self.mass.add_((act * learn_w[rows]).sum(0))
-            if self.update_kind == "rls":
-                phi = phi * learn_w[rows]
-                self.gram.addmm_(phi.T, phi)
-                self.moment.addmm_(phi.T, u[rows] * learn_w[rows])
-            else:
-                norm = phi.pow(2).sum(-1, keepdim=True)  # ≥ 1/N (the z's constant 1)
-                step.addmm_((err / norm * learn_w[rows]).T, phi)
+            sq_err = sq_err + chunk(q[rows], qdot[rows], u[rows], learn_w[rows], stat_w[rows], step)
         if self.update_kind == "rls":
             self._solve()
         else:
             self.weight.add_(step * (self.lr / inside.sum().clamp(min=1)))
         return {"loss": sq_err / (valid.sum() * u.shape[-1])}
 
+    def _feature_chunk(
+        self, q: Tensor, qdot: Tensor, u: Tensor, learn_w: Tensor, stat_w: Tensor, step: Tensor
+    ) -> Tensor:
+        """``_step``'s sums over one chunk of rows from the features Φ (the generic input): the error before
+        the step, the mass, and ``ΦᵀΦ``, ``ΦᵀU`` (RLS) or the NLMS ``step``; returns the weighted squared error."""
+        phi, act = self._features(q, qdot)
+        err = u - phi @ self.weight.T
+        self.mass.add_((act * learn_w).sum(0))
+        if self.update_kind == "rls":
+            phi = phi * learn_w
+            self.gram.addmm_(phi.T, phi)
+            self.moment.addmm_(phi.T, u * learn_w)
+        else:
+            norm = phi.pow(2).sum(-1, keepdim=True)  # ≥ 1/N (the z's constant 1)
+            step.addmm_((err / norm * learn_w).T, phi)
+        return (err.pow(2) * stat_w).sum()
+
     def _affine_chunk(
         self, q: Tensor, qdot: Tensor, u: Tensor, learn_w: Tensor, stat_w: Tensor, step: Tensor
     ) -> Tensor:
-        """``_step``'s sums over one chunk of rows for the affine input, from ``φ̄: (b, N)`` and ``z: (b, p)``
+        """``_feature_chunk`` for the affine input, from ``φ̄: (b, N)`` and ``z: (b, p)``
         (``Φ_b = φ̄_b ⊗ z_b``, feature ``i·p + a``): the error before the step, the mass, and the RLS
         statistics ``ΦᵀΦ`` (``[(i, a), (j, c)] = Σ_b φ̄_bi φ̄_bj z_ba z_bc``, one ``(N, b)·(b, K·N)`` product
         over the K = p(p+1)/2 pairs a ≤ c, a third fewer operations than ``ΦᵀΦ``) and ``ΦᵀU``, or the
@@ -289,7 +297,7 @@ class RBFInverse(LearnedInverse):
         act = self._activation(self._location(q, qdot))
         z = self._regressor(qdot)
         units, p, rows = act.shape[1], self.z_dim, act.shape[0]
-        err = u - self._affine_output(act, z, self.weight)
+        err = u - self._affine_output(act, z)
         self.mass.add_((act * learn_w).sum(0))
         if self.update_kind == "rls":
             pairs = [(a, c) for a in range(p) for c in range(a, p)]
