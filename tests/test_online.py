@@ -114,6 +114,35 @@ def test_episode_statistics_are_the_means_of_the_accepted_updates(tmp_path):
     assert row["learn/control_steps"] == learner.control_steps > 0
 
 
+def test_episode_statistics_edge_cases_against_the_means_by_hand():
+    """_EpisodeStats: rejected and empty steps count for nothing, NaN is left out, a statistic may first
+    appear late or come as a Python number, and a tensor changed after ``add`` keeps the value it had."""
+    from sdsnet.run.learning import _EpisodeStats
+
+    t = torch.tensor
+    yes, no = t(True), t(False)
+    buffer = t(5.0, dtype=torch.float64)  # a network returning a view of a buffer it changes later
+    steps = [
+        ({"loss": t(1.0, dtype=torch.float64), "eps": 0.5, "rejected": t(0.0, dtype=torch.float64)}, yes),
+        ({"loss": t(3.0, dtype=torch.float32), "eps": 0.25, "rejected": t(1.0, dtype=torch.float64)}, yes),
+        ({"loss": t(math.nan, dtype=torch.float64), "eps": 0.125, "rejected": t(0.0)}, yes),
+        ({"loss": t(7.0, dtype=torch.float64), "late": buffer, "rejected": t(0.0)}, no),  # nothing learnt
+        ({"rejected": 1.0}, yes),  # the whole-state guard's rejection, as a Python number
+        ({"loss": t(0.1, dtype=torch.float64), "late": buffer.view(()), "eps": math.inf, "rejected": 0.0}, yes),
+        ({"late": t(2, dtype=torch.long), "rejected": t(0.0)}, yes),
+    ]
+    stats = _EpisodeStats()
+    for row, learnt in steps:
+        stats.add(row, learnt)
+    buffer.add_(100.0)
+    means, rejected = stats.means()
+    assert rejected == 2.0
+    # accepted: steps 0, 2, 5, 6; finite values only
+    assert list(means) == ["loss", "eps", "late"]
+    assert means["loss"] == (1.0 + 0.1) / 2 and means["eps"] == (0.5 + 0.125) / 2 and means["late"] == 3.5
+    assert _EpisodeStats().means() == ({}, 0.0)
+
+
 def test_resume_from_another_network_or_a_tracking_run_is_a_clear_error(tmp_path):
     train(compose_cfg([*SMALL, "experiment.train.episodes=1"], tmp_path / "a"), tmp_path / "a")
     ckpt = tmp_path / "a" / "checkpoint.pt"

@@ -255,27 +255,28 @@ class OnlineLearner:
         scale = plant.error_scale(q_star)
         stats = _EpisodeStats()
         pairs = torch.zeros((), dtype=torch.long, device=plant.device)
-        for k in range(self.steps):
-            with torch.no_grad(), compile_context() if self.compiled else contextlib.nullcontext():
-                step = fast if k > 0 or babbling else learning_interval  # SDS's first act: not compiled
-                u, q_next, ok, response = step(
-                    plant, controller, q, q_star, active, held[k] if babbling else None, noise[k],
-                    s.exploration_noise, self.dt, self.n_sub, self.integrator, self.control_dt, layout,
-                )  # fmt: skip
-                at = q if s.pair_state == "start" else q_next if s.pair_state == "end" else 0.5 * (q + q_next)
-                if self.compiled:  # the pair as the network's update expects it: row-major
-                    at, response, u = at.contiguous(), response.contiguous(), u.contiguous()
-            # the pair: (state, response) -> the effective action u = p(q, v) + w, for the elements still running
-            with compile_context() if self.compiled else contextlib.nullcontext():
+        # dynamo's settings for the compiled kernels, entered once (each entry costs ~0.1 ms)
+        with compile_context() if self.compiled else contextlib.nullcontext():
+            for k in range(self.steps):
+                with torch.no_grad():
+                    step = fast if k > 0 or babbling else learning_interval  # SDS's first act: not compiled
+                    u, q_next, ok, response = step(
+                        plant, controller, q, q_star, active, held[k] if babbling else None, noise[k],
+                        s.exploration_noise, self.dt, self.n_sub, self.integrator, self.control_dt, layout,
+                    )  # fmt: skip
+                    at = q if s.pair_state == "start" else q_next if s.pair_state == "end" else 0.5 * (q + q_next)
+                    if self.compiled:  # the pair as the network's update expects it: row-major
+                        at, response, u = at.contiguous(), response.contiguous(), u.contiguous()
+                # the pair: (state, response) -> the effective action u = p(q, v) + w, for the elements still running
                 learnt_stats = update(at, response, u, mask=ok)
-            stats.add(learnt_stats, learnt=ok.any())
-            pairs += ok.sum()
-            with torch.no_grad():
-                q = torch.where(ok.unsqueeze(-1), q_next, q)
-                active = ok
-                err = 100.0 * (q - q_star) / scale
-                sq_err += torch.where(active.unsqueeze(-1), err.square(), torch.zeros_like(err))
-                samples += active.to(samples.dtype)
+                stats.add(learnt_stats, learnt=ok.any())
+                pairs += ok.sum()
+                with torch.no_grad():
+                    q = torch.where(ok.unsqueeze(-1), q_next, q)
+                    active = ok
+                    err = 100.0 * (q - q_star) / scale
+                    sq_err += torch.where(active.unsqueeze(-1), err.square(), torch.zeros_like(err))
+                    samples += active.to(samples.dtype)
         learnt, rejected = stats.means()  # the one host read of the episode's statistics
         self.control_steps += int(pairs)
         self.wall_s += time.perf_counter() - start
@@ -296,64 +297,56 @@ class OnlineLearner:
 class _EpisodeStats:
     """The statistics ``update_tensors`` returns, summed over an episode without a host read until
     ``means``: each one's mean over the accepted updates where it was finite (in the order ``learn``
-    returns them), and the number of rejected updates. Tensors are summed on the device; Python
-    numbers on the host, counted once the steps' acceptance is read back. A step that learnt nothing
-    (``learnt`` false: no element running) counts for nothing, as if ``update`` had not been called."""
+    returns them), and the number of rejected updates. A step that learnt nothing (``learnt`` false:
+    no element running) counts for nothing, as if ``update`` had not been called.
+
+    ``add`` only copies a step's tensors into one float64 row (one ``torch.stack``: the values as they
+    were, should a network return a view of a buffer it later changes); ``means`` reads every row back
+    at once and sums them in step order as Python floats — the float64 sums, in the order, that
+    adding the rows on the device would give."""
 
     def __init__(self) -> None:
         self.order: list[str] = []  # every statistic, as learn() returns them
-        self.keys: list[str] | None = None  # those given as tensors
-        self.total: Tensor | None = None
-        self.count: Tensor | None = None
-        self.rejected: list[Tensor] = []
-        self.accepted: list[Tensor] = []
-        self.host: dict[str, list[tuple[int, float]]] = {}  # Python numbers: (step, value)
+        # per step: (names of the tensor values, float64 row [learnt, rejected if a tensor, *values],
+        #            rejected if a Python number else None, the Python-number statistics)
+        self.steps: list[tuple[tuple[str, ...], Tensor, float | None, dict[str, float]]] = []
 
     def add(self, stats: dict[str, Tensor | float], learnt: Tensor) -> None:
-        rejected = torch.as_tensor(stats["rejected"])
-        accepted = (rejected == 0) & learnt
-        step = len(self.rejected)
-        self.rejected.append(rejected.reshape(()))
-        self.accepted.append(accepted.reshape(()))
-        tensors = {k: v for k, v in stats.items() if k != "rejected" and isinstance(v, Tensor)}
+        rejected = stats["rejected"]
+        names, parts, host = [], [learnt.to(torch.float64).reshape(())], {}
+        if isinstance(rejected, Tensor):
+            parts.append(rejected.to(torch.float64).reshape(()))
         for key, value in stats.items():
-            if key not in self.order and key != "rejected":
+            if key == "rejected":
+                continue
+            if key not in self.order:
                 self.order.append(key)
-            if key != "rejected" and not isinstance(value, Tensor) and math.isfinite(value):
-                self.host.setdefault(key, []).append((step, float(value)))
-        if self.keys is None:
-            self.keys = []
-        new = [k for k in tensors if k not in self.keys]
-        if new:  # a statistic not seen before (e.g. after a rejected step that returned none)
-            self.keys += new
-            if self.total is not None:
-                pad = torch.zeros(len(new), dtype=self.total.dtype, device=self.total.device)
-                self.total, self.count = torch.cat((self.total, pad)), torch.cat((self.count, pad))
-        if not self.keys:
-            return
-        missing = torch.full((), math.nan, dtype=torch.float64, device=rejected.device)
-        values = torch.stack(
-            [tensors[k].detach().reshape(()).to(torch.float64) if k in tensors else missing for k in self.keys]
-        )
-        good = torch.isfinite(values) & accepted
-        values = torch.where(good, values, torch.zeros_like(values))
-        self.total = values if self.total is None else self.total + values
-        self.count = good.to(values.dtype) if self.count is None else self.count + good.to(values.dtype)
+            if isinstance(value, Tensor):
+                names.append(key)
+                parts.append(value.detach().to(torch.float64).reshape(()))
+            else:
+                host[key] = float(value)
+        row = torch.stack(parts)
+        self.steps.append((tuple(names), row, None if isinstance(rejected, Tensor) else float(rejected), host))
 
     def means(self) -> tuple[dict[str, float], float]:
         """``({statistic: mean}, rejected updates)``, with one host read."""
-        if not self.rejected:
+        if not self.steps:
             return {}, 0.0
-        keys = self.keys or []
-        parts = [torch.stack(self.rejected).to(torch.float64), torch.stack(self.accepted).to(torch.float64)]
-        if keys:
-            parts += [self.total.to(torch.float64), self.count.to(torch.float64)]
-        flat = torch.cat(parts).tolist()
-        steps, k = len(self.rejected), len(keys)
-        rejected, accepted = flat[:steps], flat[steps : 2 * steps]
-        means = {key: (flat[2 * steps + j], flat[2 * steps + k + j]) for j, key in enumerate(keys)}
-        for key, values in self.host.items():
-            kept = [v for step, v in values if accepted[step] == 1.0]
-            means[key] = (sum(kept), float(len(kept)))
-        out = {key: means[key][0] / means[key][1] for key in self.order if key in means and means[key][1] > 0}
-        return out, float(sum(rejected))
+        flat = torch.cat([row for _, row, _, _ in self.steps]).tolist()
+        total: dict[str, float] = {}
+        count: dict[str, float] = {}
+        rejected_sum, at = 0.0, 0
+        for names, row, rejected_host, host in self.steps:
+            learnt = flat[at]
+            rejected = flat[at + 1] if rejected_host is None else rejected_host
+            values = flat[at + 1 + (rejected_host is None) : at + row.numel()]
+            at += row.numel()
+            rejected_sum += rejected
+            accepted = rejected == 0.0 and learnt == 1.0
+            for key, value in (*zip(names, values), *host.items()):
+                good = accepted and math.isfinite(value)
+                total[key] = total.get(key, 0.0) + (value if good else 0.0)
+                count[key] = count.get(key, 0.0) + (1.0 if good else 0.0)
+        out = {key: total[key] / count[key] for key in self.order if count.get(key, 0.0) > 0}
+        return out, rejected_sum
