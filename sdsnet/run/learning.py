@@ -307,15 +307,12 @@ class _EpisodeStats:
 
     def __init__(self) -> None:
         self.order: list[str] = []  # every statistic, as learn() returns them
-        # per step: (names of the tensor values, float64 row [learnt, rejected if a tensor, *values],
-        #            rejected if a Python number else None, the Python-number statistics)
-        self.steps: list[tuple[tuple[str, ...], Tensor, float | None, dict[str, float]]] = []
+        # per step: (names of the tensor values, float64 row [learnt, rejected, *values], Python-number statistics)
+        self.steps: list[tuple[tuple[str, ...], Tensor, dict[str, float]]] = []
 
     def add(self, stats: dict[str, Tensor | float], learnt: Tensor) -> None:
-        rejected = stats["rejected"]
-        names, parts, host = [], [learnt.to(torch.float64).reshape(())], {}
-        if isinstance(rejected, Tensor):
-            parts.append(rejected.to(torch.float64).reshape(()))
+        rejected = torch.as_tensor(stats["rejected"], dtype=torch.float64, device=learnt.device)
+        names, parts, host = [], [learnt.to(torch.float64).reshape(()), rejected.reshape(())], {}
         for key, value in stats.items():
             if key == "rejected":
                 continue
@@ -326,22 +323,19 @@ class _EpisodeStats:
                 parts.append(value.detach().to(torch.float64).reshape(()))
             else:
                 host[key] = float(value)
-        row = torch.stack(parts)
-        self.steps.append((tuple(names), row, None if isinstance(rejected, Tensor) else float(rejected), host))
+        self.steps.append((tuple(names), torch.stack(parts), host))
 
     def means(self) -> tuple[dict[str, float], float]:
         """``({statistic: mean}, rejected updates)``, with one host read."""
         if not self.steps:
             return {}, 0.0
-        flat = torch.cat([row for _, row, _, _ in self.steps]).tolist()
+        flat = torch.cat([row for _, row, _ in self.steps]).tolist()
         total: dict[str, float] = {}
         count: dict[str, float] = {}
         rejected_sum, at = 0.0, 0
-        for names, row, rejected_host, host in self.steps:
-            learnt = flat[at]
-            rejected = flat[at + 1] if rejected_host is None else rejected_host
-            values = flat[at + 1 + (rejected_host is None) : at + row.numel()]
-            at += row.numel()
+        for names, _, host in self.steps:
+            learnt, rejected, values = flat[at], flat[at + 1], flat[at + 2 : at + 2 + len(names)]
+            at += 2 + len(names)
             rejected_sum += rejected
             accepted = rejected == 0.0 and learnt == 1.0
             for key, value in (*zip(names, values), *host.items()):
