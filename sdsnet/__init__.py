@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib
+
 __version__ = "0.1.0"
 
 # Loaded on first use, so that ``import sdsnet`` stays light (no torch, no Hydra) and free of cycles.
@@ -17,8 +19,6 @@ __all__ = ["__version__", *_LAZY]
 
 def __getattr__(name: str) -> object:
     if name in _LAZY:
-        import importlib
-
         module, attr = _LAZY[name]
         value = getattr(importlib.import_module(module), attr)
         globals()[name] = value

@@ -45,7 +45,7 @@ import numpy as np
 import torch
 
 from sdsnet.control import ProportionalField, SDSController
-from sdsnet.learnbench import NETWORKS
+from sdsnet.learnbench import NETWORKS, learning_throughput
 from sdsnet.models import AnalyticInverse
 from sdsnet.plants import Bioreactor
 from sdsnet.sim import Protocol, rollout
@@ -126,8 +126,6 @@ def measure_learning(
     networks: list[str], batches: list[int], device: str, impls: list[str], seconds: float = 5.0
 ) -> list[dict]:
     """Pairs learnt per second per network, batch and implementation (``sdsnet.learnbench``)."""
-    from sdsnet.learnbench import learning_throughput
-
     rows = []
     for network in networks:
         for batch in batches:

@@ -1,8 +1,9 @@
 """Console entry points (``sdsnet-train``, ``sdsnet-evaluate``, ``sdsnet-analyze``, ``sdsnet-export``,
-``sdsnet-bench``, ``sdsnet-aggregate``).
+``sdsnet-bench``, ``sdsnet-aggregate``, ``sdsnet-plugins``).
 
 Each is a thin Hydra application over the configs shipped in the package (``pkg://sdsnet.conf``);
 the work is done by the plain functions of ``sdsnet.run``, which tests call without a subprocess.
+The installed plugins (``sdsnet.plugins``) are loaded before Hydra composes the config.
 A bad value or checkpoint ends a single run with one line ``error: ...`` on stderr and exit status 2.
 In a multirun (``-m``) the failed job is recorded as failed and the launcher goes on with the others;
 the sweep then ends non-zero naming the first failure. The value of ``optimized_metric`` (a dotted
@@ -20,34 +21,49 @@ import sys
 from collections.abc import Callable
 
 import hydra
+import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
+import sdsnet.run as run
+from sdsnet import aggregate as aggregate_module
+from sdsnet import bench as bench_module
+from sdsnet import plugins
+from sdsnet.run.checkpoint import CheckpointError
 from sdsnet.run.config import CONFIG_PATH
 
 log = logging.getLogger("sdsnet")
 
 
 def set_threads(threads: object) -> int:
-    """``torch.set_num_threads(threads)`` unless ``threads`` is None; returns torch's thread count.
+    """``torch.set_num_threads(threads)`` unless ``threads`` is None or already torch's count; returns
+    torch's thread count.
 
-    ``ValueError`` unless ``threads`` is None or an integer >= 1.
+    ``ValueError`` unless ``threads`` is None or an integer >= 1. An explicit ``torch.set_num_threads(N)``
+    with N > 1 makes torch run batched LU factorisations of matrices larger than ~15 × 15 on several
+    threads at once, which races inside MKL (pytorch#142815: "Parameter 6 was incorrect on entry to
+    DLASWP", wrong pivots or a hang; measured here with torch 2.13 on a batched 150 × 150 solve, the PDA
+    map's planner). So a count torch already has is not set again, and N > 1 otherwise warns: set
+    ``OMP_NUM_THREADS=N`` in the job's environment instead (torch starts with it, and is not affected).
     """
-    import torch
-
     if threads is not None:
         if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
             raise ValueError(f"threads={threads!r}: expected an integer >= 1, or null for torch's default")
-        torch.set_num_threads(threads)
+        if threads != torch.get_num_threads():
+            if threads > 1:
+                log.warning(
+                    "threads=%d: torch.set_num_threads(N > 1) can make batched LU solves race in MKL "
+                    "(pytorch#142815; the PDA map's planner may hang); prefer OMP_NUM_THREADS=%d in the environment",
+                    threads,
+                    threads,
+                )
+            torch.set_num_threads(threads)
     return torch.get_num_threads()
 
 
 def _entry(config_name: str, fn_name: str) -> Callable[[], None]:
     @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name=config_name)
     def main(cfg: DictConfig) -> float | None:
-        import sdsnet.run as run
-        from sdsnet.run.checkpoint import CheckpointError
-
         hc = HydraConfig.get()
         multirun = hc.mode.name == "MULTIRUN"
         try:
@@ -66,7 +82,12 @@ def _entry(config_name: str, fn_name: str) -> Callable[[], None]:
             log.error("job failed: %s", exc)
             raise
 
-    return main
+    def entry() -> None:
+        plugins.load()  # before Hydra composes: their classes, schemas and configs
+        main()
+
+    entry.__doc__ = f"``sdsnet-{fn_name}``: Hydra app over ``{config_name}.yaml`` (``sdsnet.run.{fn_name}``)."
+    return entry
 
 
 train = _entry("train", "train")
@@ -77,13 +98,14 @@ export = _entry("export", "export")  # a checkpoint's controller as a torch.expo
 
 def bench() -> None:
     """``sdsnet-bench``: the rollout benchmark (``scripts/bench.py``'s options)."""
-    from sdsnet.bench import main
-
-    main()
+    bench_module.main()
 
 
 def aggregate() -> None:
     """``sdsnet-aggregate DIR``: mean ± 95 % CI over the runs of a folder (``scripts/aggregate.py``)."""
-    from sdsnet.aggregate import main
+    aggregate_module.main()
 
-    main()
+
+def list_plugins() -> None:
+    """``sdsnet-plugins``: the installed plugins, what each registered and its config path."""
+    plugins.main()

@@ -24,6 +24,9 @@ import json
 
 import torch
 
+from sdsnet.run.config import compose_config
+from sdsnet.run.learn import OnlineLearning
+
 NETWORKS = ("rbf", "cmac", "llm", "mlp", "pda", "lwpr")
 IMPLS = ("eager", "compiled")
 
@@ -40,9 +43,6 @@ def learning_throughput(
     bioreactors under SDS control, simulation included: ``{"network", "batch", "impl", "pairs_per_s",
     "active_fraction"}``.
     ``compile`` is ``sim.compile`` (the simulation half of each interval compiled, paid in the warm-up)."""
-    from sdsnet.run.config import compose_config
-    from sdsnet.run.online import Learn
-
     if network not in NETWORKS:
         raise ValueError(f"learning_throughput: network={network!r}; allowed: {list(NETWORKS)}")
     if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
@@ -61,7 +61,7 @@ def learning_throughput(
             f"sim.compile={str(compile).lower()}",
         ]
     )
-    learner = Learn(cfg).learner
+    learner = OnlineLearning(cfg).learner
     for _ in range(learner.s.babble_episodes + 1):  # warm-up: babbling, then one SDS episode
         learner.run_episode()
     pairs0, wall0, episodes = learner.control_steps, learner.wall_s, 0

@@ -15,20 +15,23 @@ Adding a plant, network, controller, perturbation or speed field of your own: de
 (subclassing ``ControlAffinePlant``, ``InverseModel``, ``Controller``, ``Perturbation`` or
 ``SpeedField``), point a config's ``_target_`` at it, and register it before loading its
 checkpoints (an experiment class, a subclass of ``sdsnet.run.experiment.Experiment``, likewise as
-kind ``"experiment"``; sdsnet's own come from the kernel's table ``sdsnet.run.schema``)::
+kind ``"experiment"``, which also stores its schema in Hydra's ConfigStore). sdsnet's own classes are
+registered here and, for the experiments, by ``sdsnet.experiments``; a package of your own does the
+same from the module its ``sdsnet.plugins`` entry point names (``sdsnet.plugins``)::
 
     from sdsnet.registry import register
     register("plant", MyPlant)                      # answers to mypkg.plants.MyPlant
     register("plant", MyPlant, "mypkg.MyPlant")     # ... and to an alias (e.g. an older path)
 
 Unregistered classes still run and still write checkpoints; ``sdsnet.load_checkpoint`` refuses
-to rebuild them until they are registered.
+to rebuild them until they are registered (an installed plugin registers them when sdsnet loads it).
 """
 
 from __future__ import annotations
 
 import re
 import sys
+from collections.abc import Callable
 
 import torch
 
@@ -37,14 +40,16 @@ import sdsnet.models as _models
 import sdsnet.perturbations as _perturbations
 import sdsnet.perturbations.payload as _payload
 import sdsnet.plants as _plants
+from sdsnet.control import baselines
 from sdsnet.control.controllers import Controller
 from sdsnet.control.speed_field import SpeedField
 from sdsnet.models.base import InverseModel
 from sdsnet.perturbations.mismatch import Perturbation
 from sdsnet.plants.base import ControlAffinePlant
 
-# kind -> the base class every registered class of that kind must derive from ("experiment": the
-# kernel's ``sdsnet.run.experiment.Experiment``, looked up when first needed: sdsnet.run imports this module)
+# kind -> the base class every registered class of that kind must derive from. "experiment" gets its
+# base (``sdsnet.run.experiment.Experiment``) from the kernel when the kernel is imported
+# (``define_kind``): the kernel imports this module, never the other way round.
 KINDS: dict[str, type | None] = {
     "plant": ControlAffinePlant,
     "network": InverseModel,
@@ -96,42 +101,28 @@ _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$")
 _classes: dict[str, dict[type, list[str]]] = {kind: {} for kind in KINDS}
 
 
-_experiments_loaded = False
+# kind -> what runs for each class registered as that kind (the kernel stores an experiment's schema)
+_on_register: dict[str, Callable[[type], None]] = {}
 
 
 def _check_kind(kind: str) -> None:
     if kind not in KINDS:
         raise ValueError(f"registry: unknown kind {kind!r}; allowed: {list(KINDS)}")
-    if kind == "experiment":
-        _load_experiments()
 
 
-def _base(kind: str) -> type:
-    if kind == "experiment":
-        from sdsnet.run.experiment import Experiment
-
-        return Experiment
-    return KINDS[kind]
-
-
-def _load_experiments() -> None:
-    """Register sdsnet's own experiment classes (the kernel's table ``sdsnet.run.schema``), once.
-
-    Deferred to the first use of the kind: the experiment modules import ``sdsnet.run``, which
-    imports this module. Only that fixed table of sdsnet modules is imported, never a config's name.
-    """
-    global _experiments_loaded
-    if _experiments_loaded:
-        return
-    try:
-        from sdsnet.run.schema import experiment_classes
-    except ImportError:  # a kernel without the table: its experiments register themselves
-        _experiments_loaded = True
-        return
-    found = experiment_classes()  # an experiment module that fails to import fails here, loudly
-    _experiments_loaded = True
-    for cls in found.values():
-        register("experiment", cls)
+def define_kind(kind: str, base: type, on_register: Callable[[type], None] | None = None) -> None:
+    """Give ``kind`` (declared in ``KINDS`` without a base) its base class, and ``on_register(cls)`` to
+    run for every class registered as ``kind`` (also those registered before). Called by the layer
+    that owns the base class (the kernel, for ``"experiment"``); defining it again with the same base
+    is a no-op, with another base a ``ValueError``."""
+    _check_kind(kind)
+    if KINDS[kind] is not None and KINDS[kind] is not base:
+        raise ValueError(f"registry: kind {kind!r} already has the base class {canonical_name(KINDS[kind])}")
+    KINDS[kind] = base
+    if on_register is not None:
+        _on_register[kind] = on_register
+        for cls in _classes[kind]:
+            on_register(cls)
 
 
 def canonical_name(cls: type) -> str:
@@ -189,7 +180,9 @@ def register(kind: str, cls: type, *aliases: str) -> type:
     Returns ``cls``.
     """
     _check_kind(kind)
-    base = _base(kind)
+    base = KINDS[kind]
+    if base is None:
+        raise ValueError(f"registry: kind {kind!r} has no base class yet (import the module that defines it)")
     if not isinstance(cls, type) or not issubclass(cls, base):
         raise TypeError(f"registry: a {kind} must be a subclass of {canonical_name(base)}, got {cls!r}")
     for alias in aliases:
@@ -198,8 +191,15 @@ def register(kind: str, cls: type, *aliases: str) -> type:
         other = lookup(kind, alias)
         if other is not None and other is not cls:
             raise ValueError(f"registry: {alias!r} already names the {kind} {canonical_name(other)}")
+    new = cls not in _classes[kind]
     known = _classes[kind].setdefault(cls, [])
     known.extend(a for a in aliases if a not in known)
+    if new and kind in _on_register:
+        try:
+            _on_register[kind](cls)
+        except Exception:
+            del _classes[kind][cls]  # a class its kind's hook refuses is not registered
+            raise
     return cls
 
 
@@ -210,8 +210,6 @@ def unregister(kind: str, cls: type) -> None:
 
 
 def _register_builtin() -> None:
-    from sdsnet.control import baselines
-
     builtin: dict[str, tuple[type, ...]] = {
         "plant": (_plants.Bioreactor, _plants.LinearPlant, _plants.TwoLinkArm, _plants.Rotation2D),
         "network": (
@@ -252,4 +250,6 @@ def _register_builtin() -> None:
 
 _register_builtin()
 
-__all__ = ["KINDS", "V1_TARGETS", "canonical_name", "classes", "lookup", "names", "register", "unregister"]
+__all__ = [
+    "KINDS", "V1_TARGETS", "canonical_name", "classes", "define_kind", "lookup", "names", "register", "unregister",
+]  # fmt: skip

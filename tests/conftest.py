@@ -11,6 +11,14 @@ import torch
 from omegaconf import DictConfig
 
 from sdsnet.run.config import compose_config
+from sdsnet.run.config import group_options as config_group_options
+
+# The whole suite runs on one torch thread, set once and never raised: an explicit torch.set_num_threads(N)
+# with N > 1 (a fixture restoring 2 threads after a 1-thread block) makes batched LU solves of large
+# matrices race inside MKL (pytorch#142815) and hung the PDA planner's batched solve in the suite. One
+# thread also keeps a shared 2-core machine's busy second core out of every OpenMP region; the batched
+# solve gives the same bits on one thread as on torch's default two (checked on the planner's systems).
+torch.set_num_threads(1)
 
 REPO = Path(__file__).resolve().parents[1]
 CONF_DIR = REPO / "sdsnet" / "conf"
@@ -18,11 +26,12 @@ GROUPS = ("plant", "network", "controller", "perturbation", "experiment", "task"
 
 
 def group_options(group: str) -> list[str]:
-    """The options of config group ``group``: the yaml files in ``conf/<group>/``."""
-    return sorted(p.stem for p in (CONF_DIR / group).glob("*.yaml"))
+    """The options of config group ``group``: the yaml files in ``conf/<group>/`` and those of the
+    installed plugins (the example plugin's under ``.ci/run``), so every contract test covers them too."""
+    return config_group_options(group)
 
 
-# every (group, option) pair shipped in conf/, discovered from the files (not hard-coded)
+# every (group, option) pair of conf/ and the plugins, discovered from the files (not hard-coded)
 CONFIG_OPTIONS: list[tuple[str, str]] = [(g, o) for g in GROUPS for o in group_options(g)]
 EXPERIMENTS: list[str] = group_options("experiment")
 
@@ -95,11 +104,10 @@ def compose():
 
 @pytest.fixture(scope="module")
 def one_thread():
-    """torch on one thread for a module's tests (the tests of exact rounding orders that depend on it)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
+    """torch on one thread for a module's tests (the tests of exact rounding orders that depend on it):
+    the suite runs on one (above); this checks that nothing raised it."""
+    assert torch.get_num_threads() == 1
     yield
-    torch.set_num_threads(threads)
 
 
 @pytest.fixture(autouse=True)

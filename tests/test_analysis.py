@@ -13,6 +13,9 @@ from hydra.errors import ConfigCompositionException
 
 from sdsnet.analysis.gain import fit_loglog, gain_study, perturbation_matrix, sign_check
 from sdsnet.analysis.sp import analysis_grid, perturbation_factor, reduced_factor, sp_report
+from sdsnet.experiments.gain_study import GainStudy
+from sdsnet.experiments.noise_study import NoiseStudy
+from sdsnet.experiments.sp_arm import SpArm
 from sdsnet.models.analytic import AnalyticInverse
 from sdsnet.models.matrix import MatrixInverse
 from sdsnet.plants.arm import TwoLinkArm
@@ -20,9 +23,6 @@ from sdsnet.plants.bioreactor import Bioreactor
 from sdsnet.plants.linear import LinearPlant
 from sdsnet.run import CheckpointError, analyze, evaluate, prepare, train
 from sdsnet.run.checkpoint import write_run_checkpoint
-from sdsnet.run.gain_study import GainStudy
-from sdsnet.run.noise_study import NoiseStudy
-from sdsnet.run.sp_arm import SpArm
 
 
 def _arm_grid(arm: TwoLinkArm) -> torch.Tensor:

@@ -11,13 +11,13 @@ from conftest import assert_no_nan, compose_cfg, load_metrics
 
 from sdsnet.control.controllers import SDSController
 from sdsnet.control.second_order import SecondOrderField
+from sdsnet.experiments.arm_grasp import ArmGrasp
 from sdsnet.integrators import rk4_step
 from sdsnet.models.analytic import AnalyticInverse
 from sdsnet.perturbations.payload import PayloadEvents
 from sdsnet.plants.arm import TwoLinkArm
 from sdsnet.plants.base import ControlAffinePlant
 from sdsnet.run import evaluate, prepare, train
-from sdsnet.run.arm_grasp import ArmGrasp
 from sdsnet.sim.rollout import Protocol, rollout
 
 

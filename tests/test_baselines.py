@@ -219,14 +219,42 @@ def test_compare_runner_small(small_compare):
         assert fel["fel_updates"] > fel["training"]["fel_updates"] > 0  # FEL learnt while training, and goes on
     sweep = metrics["fel_sweep"]
     assert [e["feedback_gain"] for e in sweep["gains"]] == [0.5, 1.0]
+    for e in sweep["gains"]:  # each gain's entry is its table row: the worst phase-end error, None if it diverged
+        row = table[(learned, e["controller"])]
+        assert e["controller"] == f"fel_rbf_k{e['feedback_gain']:g}" and e["diverged"] == row["diverged"]
+        errs = row["phase_end_error"]
+        assert e["worst_phase_end_error"] == (None if row["diverged"] or None in errs else max(errs))
     ok = [e for e in sweep["gains"] if e["worst_phase_end_error"] is not None]
-    if ok:
-        best = min(ok, key=lambda e: e["worst_phase_end_error"])
-        assert sweep["best"] == best["controller"] and sweep["best_feedback_gain"] == best["feedback_gain"]
+    assert ok, sweep  # at this budget FEL tracks at some gain (both, today): the best is a gain of the sweep
+    best = min(ok, key=lambda e: e["worst_phase_end_error"])
+    assert sweep["best"] == best["controller"] and sweep["best_feedback_gain"] == best["feedback_gain"]
     assert table[("fig3", "sds")]["model"] == "analytic (model.gamma×0.8849557522123894)"
     assert (out / "compare.md").read_text().startswith("| benchmark |")
     assert (out / "compare.png").is_file() and (out / "config.yaml").is_file()
     assert not (out / "checkpoint.pt").exists()  # output.checkpoint=false: no checkpoint
+
+
+def test_fel_sweep_ranks_by_the_worst_phase_end_error_diverged_never_best():
+    """``fel_sweep`` on rows made by hand: each FEL row's worst phase-end error (None where it diverged or
+    an error is missing), the best the smallest of those; no best when every gain diverged."""
+    from sdsnet.experiments.compare.report import fel_sweep
+
+    def row(name: str, errors: list, diverged: int = 0) -> dict:
+        return {"controller": name, "phase_end_error": errors, "diverged": diverged}
+
+    learners = {"sds_rbf": (None, None), "fel_k0.5": (None, 0.5), "fel_k1": (None, 1.0), "fel_k2": (None, 2.0)}
+    rows = [row("sds_rbf", [0.01, 0.02]), row("fel_k0.5", [0.3, 0.9]), row("fel_k1", [0.5, 0.4]),
+            row("fel_k2", [0.1, None])]  # fmt: skip
+    sweep = fel_sweep(rows, learners)
+    worst = [(e["feedback_gain"], e["worst_phase_end_error"]) for e in sweep["gains"]]  # the SDS row is no gain
+    assert worst == [(0.5, 0.9), (1.0, 0.5), (2.0, None)]
+    assert (sweep["best"], sweep["best_feedback_gain"]) == ("fel_k1", 1.0)
+    rows[2] = row("fel_k1", [0.01, 0.01], diverged=1)  # the smallest errors, but an episode diverged
+    again = fel_sweep(rows, learners)
+    assert (again["best"], again["best_feedback_gain"]) == ("fel_k0.5", 0.5)
+    every = fel_sweep([row("fel_k0.5", [0.1, 0.1], diverged=2), row("fel_k2", [None, None])], learners)
+    assert [e["worst_phase_end_error"] for e in every["gains"]] == [None, None]
+    assert every["best"] is None and every["best_feedback_gain"] is None
 
 
 @pytest.mark.slow  # default-suite budget: the full fig3 + arm comparison with learning (~10 s)
@@ -246,8 +274,8 @@ def test_compare_benchmarks_are_the_shipped_experiments(small_compare):
     from conf/controller/<name>.yaml with the benchmark's Λ (task.gain) and speed field."""
     from sdsnet.control.baselines import DisturbanceObserver, PIController, TimeDelayControl
     from sdsnet.control.controllers import StaticController
-    from sdsnet.run.arm_grasp import ArmGrasp
-    from sdsnet.run.tracking import Tracking
+    from sdsnet.experiments.arm_grasp import ArmGrasp
+    from sdsnet.experiments.tracking import Tracking
 
     objects = small_compare[1]
     assert isinstance(objects["benchmarks"]["fig3"], Tracking)

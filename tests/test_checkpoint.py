@@ -256,7 +256,7 @@ def _config(network: dict, plant: dict = BIOREACTOR, perturbation: dict = NONE, 
             "perturbation": perturbation,
             "experiment": {
                 "name": "learn_bioreactor",
-                "runner": "sdsnet.run.online.run",
+                "runner": "sdsnet.experiments.learn.run",
                 "q0": [0.0737, 0.876],
                 "setpoints": [[0.1287, 0.8688], [0.1737, 0.7978]],
                 "train": {"episodes": 2, "region_low": LOW, "region_high": HIGH},
@@ -820,7 +820,8 @@ def test_v1_names_and_reexports_resolve():
     assert registry.lookup("optimizer", "torch.optim.Adam") is torch.optim.Adam
     assert registry.lookup("network", "sdsnet.plants.Bioreactor") is None  # the kind matters
     expected = {"Bioreactor", "LinearPlant", "TwoLinkArm", "Rotation2D"}
-    assert {c.__name__ for c in registry.classes("plant")} == expected
+    # sdsnet's own (an installed plugin, such as the example plugin under .ci/run, adds its plants)
+    assert {c.__name__ for c in registry.classes("plant") if c.__module__.startswith("sdsnet.")} == expected
 
 
 def test_lookup_imports_nothing():

@@ -228,7 +228,7 @@ def test_online_learning_compiled_equals_eager(tmp_path):
 
 
 def _learner(network: str, choice: str):  # noqa: ANN202
-    from sdsnet.run.online import Learn
+    from sdsnet.experiments.learn import Learn
 
     overrides = [
         "experiment=learn_bioreactor", f"network={network}", "experiment.train.batch=32",

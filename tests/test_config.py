@@ -8,9 +8,16 @@ import pytest
 import torch
 from conftest import CONFIG_OPTIONS, EXPERIMENTS, GROUPS, compose_cfg
 from hydra.utils import get_class
+from omegaconf import DictConfig, ListConfig
 
+from sdsnet import registry
+from sdsnet.control.controllers import Controller
+from sdsnet.models.base import InverseModel
+from sdsnet.perturbations.mismatch import Perturbation
+from sdsnet.plants.base import ControlAffinePlant
 from sdsnet.run import Experiment, prepare
 from sdsnet.run.builders import Setup, build, is_learned
+from sdsnet.run.learn import OnlineLearning
 
 DEFAULT_EXPERIMENT = "fig3"
 LEARNING_EXPERIMENT = "learn_bioreactor"
@@ -42,31 +49,107 @@ def test_options_discovered():
     assert {"fig3", "fig3_clipped", "gain_limit", "linear_step", "learn"} <= set(EXPERIMENTS)
 
 
+# the groups whose option builds one object of the class it names
+BUILT_BY_GROUP = {
+    "plant": ControlAffinePlant, "network": InverseModel, "controller": Controller, "perturbation": Perturbation
+}  # fmt: skip
+TASK_BOXES = ("region_low", "region_high", "setpoint_low", "setpoint_high", "start_low", "start_high")
+
+
+def _built(*roots: object) -> list[object]:
+    """The plants, networks, controllers and perturbations reachable from ``roots``: through the
+    attributes of experiments, of those four kinds and of sdsnet's other objects (a module's submodules
+    among them), and the lists, tuples and dicts they hold. What an experiment built, whichever
+    attribute it keeps it in (a plugin's classes included)."""
+    kinds = tuple(BUILT_BY_GROUP.values())
+    seen, found, stack = set(), [], list(roots)
+    while stack:
+        obj = stack.pop()
+        plain = (torch.Tensor, DictConfig, ListConfig, str, bytes, int, float, type)
+        if obj is None or isinstance(obj, plain) or id(obj) in seen:
+            continue
+        seen.add(id(obj))
+        if isinstance(obj, dict):
+            stack.extend(obj.values())
+        elif isinstance(obj, (list, tuple, set, frozenset)):
+            stack.extend(obj)
+        elif hasattr(obj, "__dict__") and (
+            isinstance(obj, (*kinds, Experiment)) or type(obj).__module__.split(".")[0] == "sdsnet"
+        ):
+            if isinstance(obj, kinds):
+                found.append(obj)
+            stack.extend(vars(obj).values())  # an nn.Module's submodules: its _modules dict
+    return found
+
+
+def _check_built(cfg, prepared: Experiment, setup: Setup | None) -> None:
+    """What every experiment builds from its config: the registered class its ``_target_`` names, under
+    the config's name, running the configured plant (an object of that class among those it built)."""
+    assert type(prepared) is registry.lookup("experiment", cfg.experiment._target_), cfg.experiment._target_
+    assert prepared.cfg.experiment.name == cfg.experiment.name
+    plant = get_class(cfg.plant._target_)
+    assert any(isinstance(obj, plant) for obj in _built(prepared, setup)), f"no {plant.__name__} built"
+
+
 def test_every_option_composes_and_builds(group_option):
+    """``group=option`` composes with the experiment it goes with, and that experiment builds from it:
+    every experiment its class and the configured plant; a plant, network, controller or perturbation
+    option an object of the class it names; a task its boxes in the learning settings; a learning
+    experiment its learner on the configured network and plant; an experiment with a tracking protocol
+    (cases, q0) the configured objects, one episode per case."""
     group, option = group_option
     overrides = [*_experiment_for(group, option), f"{group}={option}"]
     cfg = compose_cfg(overrides)
     prepared = prepare(cfg)  # everything the experiment would run, built and validated
-    assert isinstance(prepared, Experiment)
-    assert prepared.cfg.experiment.name == cfg.experiment.name
     setup = getattr(prepared, "setup", None)
     if setup is None and "cases" in cfg.experiment and "q0" in cfg.experiment:  # the evaluation protocol
         setup = build(prepared.cfg, network=getattr(prepared, "network", None))
-    if not isinstance(setup, Setup):  # an analysis or planner: built and validated above, no tracking setup
-        return
-    # the built objects are the configured ones, one episode per case
+    _check_built(cfg, prepared, setup)
+    if group in BUILT_BY_GROUP:  # the option itself is built (perturbation=task: the task's perturbation)
+        cls = get_class(cfg[group]._target_)
+        assert issubclass(cls, BUILT_BY_GROUP[group])
+        built = _built(prepared, setup)
+        assert any(type(obj) is cls for obj in built), (cls, sorted({type(o).__name__ for o in built}))
+    if isinstance(prepared, OnlineLearning):  # the learner learns the configured network on the configured plant
+        learner = prepared.learner
+        assert learner.network is prepared.network and type(learner.network) is get_class(cfg.network._target_)
+        assert type(learner.nominal) is get_class(cfg.plant._target_)
+        assert (learner.s.episodes, learner.s.batch) == (cfg.experiment.train.episodes, cfg.experiment.train.batch)
+        if group == "task":  # the task's boxes are the learning run's
+            for key in TASK_BOXES:
+                assert list(getattr(learner.s, key)) == list(cfg.task[key]), key
+    else:
+        assert group != "task", "task=<plant> goes with the learning experiment"
+    if isinstance(setup, Setup):  # a tracking protocol (not an analysis, a planner or a comparison)
+        _check_protocol(cfg, prepared, setup)
+
+
+def _check_protocol(cfg, prepared: Experiment, setup: Setup) -> None:
+    """The tracking setup holds the configured objects, one episode per case of the config the experiment
+    runs (an experiment may make its cases: the example plugin's tanks_pumps, per pump efficiency)."""
     assert isinstance(setup.nominal, get_class(cfg.plant._target_))
     assert isinstance(setup.controller, get_class(cfg.controller._target_))
-    n_cases = len(cfg.experiment.cases)
-    assert len(setup.cases) == n_cases
+    n_cases = len(prepared.cfg.experiment.cases)
+    assert n_cases > 0 and len(setup.cases) == n_cases
     assert setup.protocol.q0.shape == (n_cases, setup.nominal.n)
-    assert setup.protocol.setpoints.shape == (len(cfg.experiment.setpoints), n_cases, setup.nominal.n)
+    assert setup.protocol.setpoints.shape == (len(prepared.cfg.experiment.setpoints), n_cases, setup.nominal.n)
     assert setup.dtype == torch.float64
     assert setup.protocol.substeps == round(cfg.sim.control_dt / cfg.sim.dt)
 
 
 def test_every_experiment_builds_alone(experiment_name):
-    assert prepare(compose_cfg([f"experiment={experiment_name}"])) is not None
+    """``experiment=<name>`` alone builds the registered experiment class its ``_target_`` names, named
+    by its canonical name (where the class is defined now, not an older alias), under the file's name,
+    on the configured plant, with the composed plant, network and controller classes."""
+    cfg = compose_cfg([f"experiment={experiment_name}"])
+    cls = registry.lookup("experiment", cfg.experiment._target_)
+    assert cls is not None and issubclass(cls, Experiment), cfg.experiment._target_
+    assert cfg.experiment._target_ == registry.canonical_name(cls)
+    assert cfg.experiment.name == experiment_name
+    prepared = prepare(cfg)
+    _check_built(cfg, prepared, getattr(prepared, "setup", None))
+    for group in ("plant", "network", "controller"):  # the config it runs names the composed classes
+        assert prepared.cfg[group]._target_ == cfg[group]._target_, group
 
 
 def test_evaluate_config_composes():

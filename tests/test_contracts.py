@@ -9,12 +9,15 @@ independence and an exact state round trip. Tolerances: 1e-12 relative for float
 from __future__ import annotations
 
 import copy
+import inspect
+import json
 
 import pytest
 import torch
 from conftest import compose_cfg, group_options
 from omegaconf import OmegaConf
 
+from sdsnet import registry
 from sdsnet.models.base import LearnedInverse
 from sdsnet.run.builders import build_controller, build_perturbation, build_plant, make_network
 
@@ -187,4 +190,11 @@ def test_perturbation_contract(plant_name, name):
     q = _states(cfg, plant, 2)
     with torch.no_grad():
         assert ref(q, torch.zeros_like(q)).shape == (2, plant.m)
-    assert OmegaConf.to_container(cfg.perturbation) is not None
+    # the config node is plain data (it goes into config.yaml, hparams, checkpoints) and is what was built:
+    # the registered class it names, with only that constructor's keywords (perturbation=task: the task's)
+    node = OmegaConf.to_container(cfg.perturbation, resolve=True)
+    assert isinstance(node, dict) and json.loads(json.dumps(node)) == node
+    assert type(pert) is registry.lookup("perturbation", node["_target_"]), node["_target_"]
+    assert set(node) - {"_target_"} <= set(inspect.signature(type(pert)).parameters), node
+    if name == "task":
+        assert node == OmegaConf.to_container(cfg.task.perturbation, resolve=True)

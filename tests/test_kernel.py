@@ -9,20 +9,35 @@ import hydra
 import pytest
 import torch
 from conftest import EXPERIMENTS, assert_no_nan, compose_cfg, group_options, load_metrics
+from hydra.utils import get_class
 
-from sdsnet.run import Experiment, metric_value, prepare, train
+from sdsnet.run import metric_value, prepare, train
 from sdsnet.run.context import RunContext, derive_seed
 
 LEARNED = [n for n in group_options("network") if n != "analytic"]
 PLANTS = group_options("plant")
 # one learned network per plant in the default suite (the whole grid is the slow test below)
-ONE_PER_PLANT = {"bioreactor": "rbf", "arm": "mlp", "linear": "llm", "rotation2d": "pda"}
+# tanks: the example plugin's plant (installed by .ci/run), with its own network
+ONE_PER_PLANT = {"bioreactor": "rbf", "arm": "mlp", "linear": "llm", "rotation2d": "pda", "tanks": "poly"}
 
 
 def _learn(tmp_path, plant: str, network: str, *extra: str) -> dict:
+    """``experiment=learn`` on ``plant`` with ``network`` at the smoke budget: the experiment is the
+    registered ``Learn`` (an ``OnlineLearning``), whose learner learnt the configured network on the
+    configured plant for the smoke budget's episodes."""
+    from sdsnet.experiments.learn import Learn
+    from sdsnet.run.learn import OnlineLearning
+
     cfg = compose_cfg(["experiment=learn", f"plant={plant}", f"network={network}", "debug=smoke", *extra], tmp_path)
     metrics, objects = train(cfg, tmp_path)
-    assert isinstance(objects["experiment"], Experiment)
+    experiment, learner = objects["experiment"], objects["learner"]
+    assert type(experiment) is Learn and isinstance(experiment, OnlineLearning)
+    assert experiment.cfg.experiment.name == "learn" and metrics["experiment"] == "learn"
+    assert learner is experiment.learner and learner.network is objects["network"] is experiment.network
+    assert type(objects["network"]) is get_class(cfg.network._target_)
+    assert type(learner.nominal) is get_class(cfg.plant._target_)
+    episodes = experiment.cfg.experiment.train.episodes  # the smoke budget's (debug=smoke)
+    assert episodes == 2 and learner.episode == episodes == metrics["learning"]["episodes"]
     return metrics
 
 

@@ -10,10 +10,10 @@ import torch
 from conftest import assert_no_nan, compose_cfg, load_metrics
 from omegaconf import OmegaConf
 
-import sdsnet.run.learn_compare as lc
+import sdsnet.experiments.learn_compare as lc
+from sdsnet.experiments.learn_compare import ARMS, CURVES, LearnCompare, cell_config, learned_options
 from sdsnet.run import prepare, train
 from sdsnet.run.context import RunContext
-from sdsnet.run.learn_compare import ARMS, CURVES, LearnCompare, cell_config, learned_options
 
 # the main job's debug=smoke budget, spelled out (debug=smoke would also replace networks / seeds)
 TINY = [
@@ -143,14 +143,17 @@ def test_cell_configs_are_the_composed_ones():
             "checkpoint_every": 0,
             "progress": False,
         }
-        assert cell.experiment._target_ == "sdsnet.run.online.Learn" and "networks" not in cell.experiment
+        assert cell.experiment._target_ == "sdsnet.experiments.learn.Learn" and "networks" not in cell.experiment
 
 
 BAD_VALUES = [
     (
         "networks",
         ["foo"],
-        r"experiment\.networks: unknown \['foo'\]; allowed: \['cmac', 'llm', 'lwpr', 'mlp', 'pda', 'rbf'\]",
+        # sdsnet's learned networks, and those of an installed plugin (the example plugin's poly under .ci/run)
+        r"experiment\.networks: unknown \['foo'\]; allowed: \['cmac', 'llm', 'lwpr', 'mlp', 'pda', "
+        + ("'poly', " if "poly" in learned_options() else "")
+        + r"'rbf'\]",
     ),
     ("networks", ["analytic"], r"experiment\.networks: unknown \['analytic'\]"),
     ("networks", [], r"experiment\.networks: empty"),

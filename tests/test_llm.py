@@ -1,9 +1,14 @@
-"""The LLM's fast paths give the numbers of the plain rules bit for bit.
+"""The LLM's fast paths give the numbers of the plain rules.
 
 ``LLMInverse`` learns on node-major ``(N, p, b)`` regressors in working memory, keeps the last winners,
 and builds the lattice neighbourhood from the distinct lattice distances; ``_local_reference`` is the
-step written as the rules read (sample-major). These tests hold the two to the same bits, so that a
-change of torch's reduction order or of the BLAS path shows here rather than in the README's numbers.
+step written as the rules read (sample-major). The node-major step hands the matrix products other
+operands (``bmm`` over ``(N, m, p) x (N, p, b)`` instead of einsum's sample-major contraction), so the
+same sums are added in an order that the BLAS chooses: it is the same arithmetic up to rounding, and
+which last bits come out depends on the CPU's kernels (the machine the step was written on gave the same
+bits; AMD EPYC CPUs under torch 2.13's MKL do not). The two are held to float64 rounding, the counts
+(winners' hits, steps) exactly. What really is the same sequence of operations (the lattice table from
+the distinct distances, the kept winners) stays bit for bit.
 The shared contract is in tests/test_networks.py.
 """
 
@@ -17,7 +22,21 @@ from sdsnet.models.llm import LLMInverse
 F64 = torch.float64
 
 
-pytestmark = pytest.mark.usefixtures("one_thread")  # the bit-for-bit checks hold the 1-thread BLAS path
+# The node-major and the reference step: float64, the same terms summed in another order by the BLAS, over
+# 40 steps of up to 300 pairs. Observed here (AMD EPYC, MKL, 1 and 2 threads): at most 9e-16 absolute on
+# entries of order 1 (a few ulps), 4e-12 relative on the smallest outputs (cancellation). atol 1e-12 (~4500
+# ulps at 1) and rtol 1e-10 leave room for other CPUs' kernels and for the rounding carried through the
+# steps, and stay far below what a different rule would change (a rate, a sign, a term: 1e-3 and more).
+STEP_TOL = {"rtol": 1e-10, "atol": 1e-12}
+
+
+def _assert_same_to_rounding(a, b, msg: str) -> None:
+    """Floating tensors equal to ``STEP_TOL``; integer and bool ones (counts, flags) exactly."""
+    a, b = torch.as_tensor(a), torch.as_tensor(b)
+    if a.is_floating_point():
+        torch.testing.assert_close(a, b, **STEP_TOL, msg=msg)
+    else:
+        assert a.dtype == b.dtype and torch.equal(a, b), msg
 
 
 def _batch(gen: torch.Generator, batch: int, n: int, m: int) -> tuple[torch.Tensor, ...]:
@@ -37,6 +56,8 @@ def _batch(gen: torch.Generator, batch: int, n: int, m: int) -> tuple[torch.Tens
     ],
 )
 def test_node_major_step_is_the_reference_step(n: int, m: int, kwargs: dict) -> None:
+    """Step by step the same statistics, predictions and state as the sample-major rules, to float64
+    rounding (``STEP_TOL``); the same winners throughout (the hit counts agree exactly)."""
     fast = LLMInverse(n, m, [0.0] * n, [1.0] * n, **kwargs)
     plain = LLMInverse(n, m, [0.0] * n, [1.0] * n, **kwargs)
     assert fast._node_major()
@@ -45,11 +66,15 @@ def test_node_major_step_is_the_reference_step(n: int, m: int, kwargs: dict) -> 
     for step in range(40):
         q, qdot, u, mask = _batch(gen, 1 + (step * 37) % 300, n, m)
         a, b = fast.update_tensors(q, qdot, u, mask), plain.update_tensors(q, qdot, u, mask)
-        assert all(torch.equal(torch.as_tensor(a[k]), torch.as_tensor(b[k])) for k in a), step
+        assert a.keys() == b.keys()
+        for k in a:
+            _assert_same_to_rounding(a[k], b[k], f"step {step}: {k}")
         with torch.no_grad():
-            assert torch.equal(fast(q, qdot), plain(q, qdot))
-    for key, value in plain.state_dict().items():
-        assert torch.equal(fast.state_dict()[key], value), key
+            torch.testing.assert_close(fast(q, qdot), plain(q, qdot), **STEP_TOL, msg=f"step {step}: prediction")
+        for key, value in plain.state_dict().items():
+            _assert_same_to_rounding(fast.state_dict()[key], value, f"step {step}: {key}")
+        assert torch.equal(fast.hits, plain.hits), step  # counts (in float64): the same winners, exactly
+    assert int(fast.steps) == int(plain.steps) > 0 and float(plain.hits.sum()) > 0
 
 
 def test_lattice_table_is_exp_of_the_whole_table() -> None:

@@ -33,10 +33,8 @@ QDOT = 0.05
 def _one_thread():
     """These batches are small (256 × a few hundred features): intra-op threads buy nothing, and on a
     shared 2-core machine a busy second core makes every OpenMP region wait (10–30× slower runs)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
+    assert torch.get_num_threads() == 1  # the whole suite runs on one thread (conftest.py: pytorch#142815)
     yield
-    torch.set_num_threads(threads)
 
 
 # name -> (class, {input: constructor kwargs}); the kwargs are what the fit test uses

@@ -52,26 +52,61 @@ NETWORK_VARIANTS = {
 }
 
 
+# what metrics.json measures of the machine rather than of the run: the only keys a resumed run may change
+TIMING_KEYS = (("learning", "wall_s"), ("env_steps_per_s",))
+
+
+def _without_timing(metrics: dict) -> dict:
+    metrics = json.loads(json.dumps(metrics))
+    for path in TIMING_KEYS:
+        node = metrics
+        for key in path[:-1]:
+            node = node[key]
+        assert path[-1] in node, path  # (a renamed timing key shows here, not as a spurious difference)
+        del node[path[-1]]
+    return metrics
+
+
 @pytest.mark.parametrize(
     "variant", [pytest.param(v, marks=[pytest.mark.slow] if v != "toy" else []) for v in NETWORK_VARIANTS]
 )  # the LLM's and the PDA map's resume (6-9 s each) run with -m slow; the toy model's by default
 def test_resume_gives_the_uninterrupted_result(tmp_path, variant):
+    """``resume=`` continues a run as if it had not stopped: metrics.json (but its timings), every
+    statistic of the learning episodes and every network tensor, bit for bit, on any CPU.
+
+    It is the same sequence of operations on the same operands, provided the restored network holds
+    its tensors in the layouts they were saved in, which is checked first: ``load_state_dict`` copies
+    a saved tensor into the network's own buffer, and a product with a matrix laid out otherwise may
+    take another BLAS kernel and round otherwise. (The toy model once replaced its weight by
+    ``torch.linalg.solve``'s column-major result; restored row-major, the resumed run differed in the
+    last bits on an AMD EPYC under MKL, and agreed only with MKL_CBWR=COMPATIBLE.)"""
+    from sdsnet.experiments.learn import Learn
+    from sdsnet.run.checkpoint import read_checkpoint
+
     small = [SMALL[0], *NETWORK_VARIANTS[variant], *SMALL[3:]]
     if variant == "toy":  # shorter episodes and evaluation phases: resuming does not depend on the length
         small += ["experiment.train.episode_s=20", "experiment.phase_s=10"]
     full, _ = train(compose_cfg(small, tmp_path / "full"), tmp_path / "full")
     part_cfg = compose_cfg([*small, "experiment.train.episodes=2"], tmp_path / "part")
     train(part_cfg, tmp_path / "part")
-    resumed, _ = train(
-        compose_cfg([*small, f"resume={tmp_path / 'part' / 'checkpoint.pt'}"], tmp_path / "res"), tmp_path / "res"
-    )
+    saved = tmp_path / "part" / "checkpoint.pt"
+    resume_cfg = compose_cfg([*small, f"resume={saved}"], tmp_path / "res")
+    ckpt = read_checkpoint(saved)
+    restored = prepare(Learn.resume_config(resume_cfg, ckpt)).network.state_dict()
+    for k, v in ckpt["model_state"].items():  # the premise: each tensor restored as it was saved
+        assert (restored[k].dtype, restored[k].stride()) == (v.dtype, v.stride()), k
+        assert torch.equal(restored[k], v), k
+    resumed, _ = train(resume_cfg, tmp_path / "res")
     assert resumed["runs"] == full["runs"]
     for key in ("control_steps", "network_error_rel", "sp_lambda_min", "units"):
         assert resumed["learning"][key] == full["learning"][key]
+    on_disk = {run: load_metrics(tmp_path / run / "metrics.json") for run in ("full", "res")}
+    assert _without_timing(on_disk["res"]) == _without_timing(on_disk["full"])
     a = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=True)
     b = torch.load(tmp_path / "res" / "checkpoint.pt", weights_only=True)
-    for k, v in a["model_state"].items():
-        assert torch.equal(v, b["model_state"][k]), k
+    assert a["model_state"].keys() == b["model_state"].keys()
+    for k, v in a["model_state"].items():  # bit for bit: the same operations, not the same up to rounding
+        assert v.dtype == b["model_state"][k].dtype and torch.equal(v, b["model_state"][k]), k
     ha, hb = a["train_state"]["history"], b["train_state"]["history"]
     learnt = {k for k in ha if k.startswith(("learn/", "track/"))}
     assert learnt == {k for k in hb if k.startswith(("learn/", "track/"))} and "learn/rejected_updates" in learnt

@@ -12,10 +12,10 @@ from conftest import assert_no_nan, compose_cfg, load_metrics
 from omegaconf import OmegaConf, open_dict
 
 from sdsnet.aggregate import t975
+from sdsnet.experiments.learn import Learn
+from sdsnet.experiments.param_efficiency import ParamEfficiency, ParamEfficiencyConfig, SweepSpec
+from sdsnet.experiments.param_efficiency.report import budget_episodes, crossing, tracking_scores, units_ratio
 from sdsnet.run import prepare, train
-from sdsnet.run.online import Learn
-from sdsnet.run.param_efficiency import ParamEfficiency, ParamEfficiencyConfig, SweepSpec
-from sdsnet.run.param_efficiency_report import budget_episodes, crossing, tracking_scores, units_ratio
 
 SMOKE = {"rbf": [1, 4], "lwpr": [4.0, 9.0]}  # experiment.smoke's networks and sizes
 PRECISIONS = {"rbf": [3.0, 1.0, 0.3], "lwpr": [5.0, 3.0, 2.5]}  # the YAML's

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from sdsnet.experiments.pda.obstacles import PdaObstacles, Settings
 from sdsnet.models import base
 from sdsnet.models.base import LearnedInverse
 from sdsnet.models.pda import PDAMap, gdl, graph, native
@@ -18,7 +19,6 @@ from sdsnet.plants.rotation2d import Rotation2D
 from sdsnet.run import evaluate, prepare, train
 from sdsnet.run.checkpoint import read_checkpoint
 from sdsnet.run.config import compose_config
-from sdsnet.run.pda_obstacles import PdaObstacles, Settings
 from sdsnet.run.rebuild import rebuild_network
 
 REPO = Path(__file__).resolve().parents[1]
@@ -708,7 +708,7 @@ def test_pda_obstacles_end_to_end_learns_and_the_checkpoint_evaluates(tmp_path):
     assert ckpt["model_class"].endswith(".PDAMap") and ckpt["controller_state"] == {}
     assert ckpt["network_region"] == [[0.0, 0.0], [1.0, 1.0]]
     assert ckpt["network_kwargs"] == {"anneal_steps": 10000}
-    assert ckpt["config"]["experiment"]["_target_"] == "sdsnet.run.pda_obstacles.PdaObstacles"
+    assert ckpt["config"]["experiment"]["_target_"] == "sdsnet.experiments.pda.obstacles.PdaObstacles"
     restored = PDAMap(2, 2, [0.0, 0.0], [1.0, 1.0], units=40)
     restored.load_state_dict(ckpt["model_state"])
     assert restored.num_edges() == metrics["edges"]

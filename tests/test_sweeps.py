@@ -87,6 +87,24 @@ def test_set_threads():
             set_threads(bad)
 
 
+def test_set_threads_to_torchs_own_count_leaves_batched_lu_alone():
+    """``threads=<torch's count>`` sets nothing: an explicit torch.set_num_threads(N > 1) would expose
+    pytorch#142815 (batched LU of large matrices racing in MKL: the PDA planner's solve hung). A fresh
+    process, since the suite itself runs on one thread; the planner's system size (150 nodes)."""
+    code = (
+        "import torch\n"
+        "from sdsnet.cli import set_threads\n"
+        "n = torch.get_num_threads()\n"
+        "assert set_threads(n) == n\n"
+        "a = torch.eye(150, dtype=torch.float64).repeat(8, 1, 1) * 2.0\n"
+        "x = torch.linalg.solve(a, torch.ones(8, 150, 1, dtype=torch.float64))\n"
+        "assert torch.equal(x, torch.full_like(x, 0.5)), 'wrong solve'\n"
+        "print('ok', n)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.startswith("ok"), out.stderr[-2000:]
+
+
 # ------------------------------------------------------------------------------ launchers
 @pytest.mark.slow  # default-suite budget (5 min on 2 cores); runs with -m slow
 def test_joblib_multirun_dirs_named_by_overrides(tmp_path):
@@ -99,17 +117,22 @@ def test_joblib_multirun_dirs_named_by_overrides(tmp_path):
     _assert_named_runs(tmp_path, {"experiment=fig3,seed=0", "experiment=fig3,seed=1"})
 
 
-def test_launcher_configs_compose():
-    """Every launcher of the extra composes with train.yaml (no job is started)."""
+def test_submitit_launcher_configs_compose():
+    """The submitit launchers of the extra (slurm, submitit_local) compose with train.yaml (no job is started)."""
     pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
     cfg = _compose_hydra(["hydra/launcher=slurm", "hydra.launcher.partition=gpu"])
     launcher = cfg.hydra.launcher
     assert launcher._target_.endswith("submitit_launcher.SlurmLauncher")
     assert (launcher.partition, launcher.cpus_per_task, launcher.gpus_per_node) == ("gpu", 2, 0)
     assert _compose_hydra(["hydra/launcher=submitit_local"]).hydra.launcher._target_.endswith("LocalLauncher")
+
+
+def test_ray_launcher_config_composes():
+    """The Ray launcher of the extra composes with train.yaml (skipped on its own where Ray's plugin is missing)."""
     pytest.importorskip("hydra_plugins.hydra_ray_launcher")
-    ray = _compose_hydra(["hydra/launcher=ray"]).hydra.launcher
-    assert ray.ray.init.address is None  # a local Ray unless an address (or RAY_ADDRESS) is given
+    launcher = _compose_hydra(["hydra/launcher=ray"]).hydra.launcher
+    assert launcher._target_.endswith("ray_launcher.RayLauncher")
+    assert launcher.ray.init.address is None  # a local Ray unless an address (or RAY_ADDRESS) is given
 
 
 @pytest.mark.slow

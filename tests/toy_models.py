@@ -33,7 +33,10 @@ class PolyInverse(LearnedInverse):
         loss = float(((p @ self.weight - u) ** 2).mean())
         self.gram += p.T @ p
         self.moment += p.T @ u
-        self.weight = torch.linalg.solve(self.gram, self.moment)
+        # in place: the weight keeps the (row-major) layout it was created with, which is also the layout
+        # load_state_dict restores; solve's own result is column-major, and a product with a matrix laid out
+        # the other way round may round differently (another BLAS kernel), so a resumed run would differ
+        self.weight.copy_(torch.linalg.solve(self.gram, self.moment))
         return {"loss": loss}
 
     def coverage(self, q: Tensor) -> Tensor:

@@ -1,5 +1,6 @@
-"""The configs shipped with sdsnet (``pkg://sdsnet.conf``); importing it registers the experiment schemas."""
+"""The configs shipped with sdsnet (``pkg://sdsnet.conf``); importing it loads the installed plugins
+(``sdsnet.plugins``: sdsnet's own experiments and other packages'), which store the experiment schemas."""
 
-from sdsnet.run.schema import register as _register
+from sdsnet.plugins import load as _load_plugins
 
-_register()
+_load_plugins()

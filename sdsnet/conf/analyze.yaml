@@ -2,7 +2,7 @@
 # sp_arm: sign-properness (D + Dᵀ, Euclidean and model-inertia metric); gain_study: error vs Λ and
 # the invertive case; noise: input vs integrator noise. checkpoint (sp_arm): analyse that network
 # (read with the checkpoint API and rebuilt through sdsnet's registry). The analyses are experiments
-# like any other (sdsnet.run.sp_arm.SpArm, gain_study.GainStudy, noise_study.NoiseStudy).
+# like any other (sdsnet.experiments.sp_arm.SpArm, gain_study.GainStudy, noise_study.NoiseStudy).
 defaults:
   - train
   - override experiment: sp_arm

@@ -1,4 +1,4 @@
-"""The batched simulation behind the gymnasium and TorchRL envs (``_Batch``: plants, states, set-points,
+"""The batched simulation behind the gymnasium and TorchRL envs (``PlantBatch``: plants, states, set-points,
 clocks, one control interval as tensors) and the env keywords (``make_batch``); the task is described in
 ``sdsnet.envs.gym``."""
 
@@ -55,7 +55,7 @@ def _finite(values: torch.Tensor, bound: float) -> np.ndarray:
     return np.clip(values.detach().cpu().double().numpy(), -bound, bound)
 
 
-class _Batch:
+class PlantBatch:
     """The batched simulation every env shares: ``B`` plants, their states, set-points and clocks.
 
     ``step(u: (B, m)) -> (reward, terminated, truncated)`` and ``observe_tensor() -> (B, 2n)`` work on
@@ -90,9 +90,11 @@ class _Batch:
                 raise ValueError(f"plant={plant!r} is not known; allowed: {list(PLANT_OPTIONS)} or a plant object")
             task = _conf("task", plant)
             base = instantiate(_conf("plant", plant), device=device)
+            base.check_contract()
             self.plant_name: str | None = plant
         elif isinstance(plant, ControlAffinePlant):
             task, base = None, plant.to(device=device)
+            base.check_contract()  # a user's plant object: its b, A, f shapes before any episode
             self.plant_name = None
         else:
             raise ValueError(f"plant={plant!r}: expected one of {list(PLANT_OPTIONS)} or a ControlAffinePlant")
@@ -317,13 +319,13 @@ class _Batch:
         return obs, act
 
 
-def make_batch(plant: str | ControlAffinePlant, num_envs: int, kwargs: Mapping[str, Any]) -> _Batch:
-    """The ``_Batch`` of ``num_envs`` plants for the env keyword arguments ``kwargs`` (``KEYWORDS``; an
+def make_batch(plant: str | ControlAffinePlant, num_envs: int, kwargs: Mapping[str, Any]) -> PlantBatch:
+    """The ``PlantBatch`` of ``num_envs`` plants for the env keyword arguments ``kwargs`` (``KEYWORDS``; an
     unknown one is a ``ValueError`` naming it and the allowed ones)."""
     unknown = sorted(set(kwargs) - set(KEYWORDS))
     if unknown:
         raise ValueError(f"unknown keyword {unknown[0]!r}; allowed: {sorted(KEYWORDS)}")
-    return _Batch(
+    return PlantBatch(
         plant,
         num_envs,
         kwargs.get("plant_params"),

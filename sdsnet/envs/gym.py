@@ -4,7 +4,7 @@
 batched plant (a native ``gymnasium.vector.VectorEnv``, not copies of ``PlantEnv``), per-element
 parameters allowed. Both are built by ``gymnasium.make`` / ``gymnasium.make_vec`` after
 ``import sdsnet.envs`` (ids ``sdsnet/Bioreactor-v0``, ``sdsnet/TwoLinkArm-v0``, ``sdsnet/Linear-v0``).
-The TorchRL env ``sdsnet.envs.torchrl.PlantEnv`` runs the same simulation (``_Batch.step``, tensors
+The TorchRL env ``sdsnet.envs.torchrl.PlantEnv`` runs the same simulation (``PlantBatch.step``, tensors
 only) and ``sdsnet.envs.SpeedFieldAction`` turns either gymnasium env's action into a desired velocity.
 
 The task (defaults from the plant's ``conf/task/<plant>.yaml``, the same numbers the Hydra runs use):
@@ -52,7 +52,7 @@ from sdsnet.envs.batch import (  # noqa: F401 - task_value, as_space_dtype, make
     DTYPES,
     KEYWORDS,
     PLANT_OPTIONS,
-    _Batch,
+    PlantBatch,
     as_space_dtype,
     make_batch,
     task_value,
@@ -60,10 +60,10 @@ from sdsnet.envs.batch import (  # noqa: F401 - task_value, as_space_dtype, make
 from sdsnet.plants.base import ControlAffinePlant
 
 
-class _Facts:
+class PlantFacts:
     """What a wrapper (``SpeedFieldAction``) reads from the env: its plant, steps and agent dtype."""
 
-    _sim: _Batch
+    _sim: PlantBatch
 
     @property
     def nominal_plant(self) -> ControlAffinePlant:
@@ -81,7 +81,7 @@ class _Facts:
         return self._sim.control_dt
 
 
-class PlantEnv(_Facts, gym.Env):
+class PlantEnv(PlantFacts, gym.Env):
     """One plant tracking a set-point (module docstring). Keyword arguments: ``plant`` (``"bioreactor"``,
     ``"arm"``, ``"linear"`` or a ``ControlAffinePlant``), ``plant_params``, ``plant_scale``, ``dt``,
     ``control_dt``, ``integrator``, ``episode_s``, ``start_low/high``, ``setpoint_low/high``,
@@ -111,7 +111,7 @@ class PlantEnv(_Facts, gym.Env):
         return self._sim.observe()[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), {}
 
 
-class PlantVectorEnv(_Facts, VectorEnv):
+class PlantVectorEnv(PlantFacts, VectorEnv):
     """``num_envs`` plants in one batched plant (module docstring); autoreset ``NEXT_STEP`` (gymnasium 1.x):
     the step after an episode ended resets that environment and returns its first observation with
     reward 0. Per-environment parameters: ``plant_params`` / ``plant_scale`` values of ``num_envs`` each."""

@@ -56,6 +56,7 @@ from sdsnet.envs.gym import PlantEnv, PlantVectorEnv, task_value
 from sdsnet.models.analytic import AnalyticInverse
 from sdsnet.models.base import InverseModel, LearnedInverse
 from sdsnet.plants.base import ControlAffinePlant
+from sdsnet.run.rebuild import load_network
 
 MODEL_OPTIONS = ("analytic",)
 
@@ -85,9 +86,7 @@ def resolve_model(
     if checkpoint is not None:
         if model is not None:
             raise ValueError(f"model={model!r} and checkpoint={str(checkpoint)!r}: give one of them")
-        import sdsnet
-
-        network = sdsnet.load_network(checkpoint, device=device)
+        network = load_network(checkpoint, device=device)
     elif model is None or (isinstance(model, str) and model in MODEL_OPTIONS):
         network = AnalyticInverse(nominal).to(device=device)
     elif isinstance(model, InverseModel):
@@ -104,7 +103,7 @@ def resolve_model(
     return network
 
 
-def _float_vector(value: object, key: str, size: int | None, low: float, strict: bool) -> Tensor:
+def float_vector(value: object, key: str, size: int | None, low: float, strict: bool) -> Tensor:
     """A finite number, or a vector of them (of ``size`` values unless ``None``), above ``low`` (``strict``:
     > low, else >= low), as float64; ``ValueError`` naming ``key`` and the value otherwise."""
     try:
@@ -153,8 +152,8 @@ class SpeedFieldLayer:
         if learn and not isinstance(self.model, LearnedInverse):
             raise ValueError(f"learn=True needs a LearnedInverse model; got {type(self.model).__name__}")
         gain = task_value(plant_name, "gain") if gain is None else gain
-        gain_t = _float_vector(gain, "gain", num_envs, 0.0, False)
-        self.v_bound = _float_vector(v_bound, "v_bound", nominal.n, 0.0, True).expand(nominal.n).clone()
+        gain_t = float_vector(gain, "gain", num_envs, 0.0, False)
+        self.v_bound = float_vector(v_bound, "v_bound", nominal.n, 0.0, True).expand(nominal.n).clone()
         ref = next((t for t in itertools.chain(self.model.parameters(), self.model.buffers()) if t.is_floating_point()),
                    None)  # fmt: skip
         self.dtype = ref.dtype if ref is not None else nominal.dtype

@@ -4,7 +4,7 @@
 
 * ``PlantEnv(plant, batch_size=[B], device="cpu", dtype=torch.float32, **keywords)`` — a
   ``torchrl.envs.EnvBase`` over the same batched simulation as the gymnasium envs
-  (``sdsnet.envs.batch._Batch.step``: tensors stay on ``device``, no numpy). ``plant`` is
+  (``sdsnet.envs.batch.PlantBatch.step``: tensors stay on ``device``, no numpy). ``plant`` is
   ``"bioreactor"``, ``"arm"``, ``"linear"`` or a ``ControlAffinePlant``; the keywords are those of
   ``sdsnet.envs.gym.PlantEnv`` (``plant_params``/``plant_scale`` — lists of ``B`` values for
   per-element parameters —, ``dt``, ``control_dt``, ``integrator``, ``episode_s``, the start and
@@ -48,8 +48,8 @@ from torch import Tensor
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, Transform
 
-from sdsnet.envs.gym import _Facts, as_space_dtype, make_batch
-from sdsnet.envs.speed_field import SpeedFieldLayer, _float_vector
+from sdsnet.envs.gym import PlantFacts, as_space_dtype, make_batch
+from sdsnet.envs.speed_field import SpeedFieldLayer, float_vector
 from sdsnet.models.base import InverseModel
 from sdsnet.plants.base import ControlAffinePlant
 
@@ -63,7 +63,7 @@ def _batch_size(batch_size: Sequence[int] | int | None) -> torch.Size:
     return torch.Size(dims)
 
 
-class PlantEnv(_Facts, EnvBase):
+class PlantEnv(PlantFacts, EnvBase):
     """``B`` plants tracking set-points as a TorchRL env (module docstring)."""
 
     def __init__(
@@ -98,7 +98,7 @@ class PlantEnv(_Facts, EnvBase):
         flag = Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=dev)
         self.done_spec = Composite(done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=shape, device=dev)
 
-    # what a transform reads (nominal_plant, plant_name, control_dt): from _Facts, as the gymnasium envs
+    # what a transform reads (nominal_plant, plant_name, control_dt): from PlantFacts, as the gymnasium envs
 
     @property
     def state(self) -> Tensor:
@@ -163,9 +163,9 @@ class SpeedFieldTransform(Transform):
         for key, flag in (("feedback", feedback), ("learn", learn)):
             if not isinstance(flag, bool):
                 raise ValueError(f"{key}={flag!r} must be True or False")
-        _float_vector(v_bound, "v_bound", None, 0.0, True)  # what can be checked before the env is known
+        float_vector(v_bound, "v_bound", None, 0.0, True)  # what can be checked before the env is known
         if gain is not None:
-            _float_vector(gain, "gain", None, 0.0, False)
+            float_vector(gain, "gain", None, 0.0, False)
         self._kwargs = {
             "model": model, "checkpoint": checkpoint, "gain": gain, "feedback": feedback, "learn": learn,
             "v_bound": v_bound,

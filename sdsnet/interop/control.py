@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from sdsnet.plants.base import ControlAffinePlant
+from sdsnet.plants.linear import LinearPlant
 
 
 def _control():  # noqa: ANN202 - the module
@@ -36,15 +37,11 @@ def _single(plant: ControlAffinePlant) -> None:
 
 def to_statespace(plant: ControlAffinePlant):  # noqa: ANN201 - control.StateSpace
     """``control.StateSpace(B, A, I, 0)`` of a ``LinearPlant`` ``q̇ = B q + A u`` (continuous time)."""
-    from sdsnet.plants.linear import LinearPlant
-
     if not isinstance(plant, LinearPlant):
         raise TypeError(f"to_statespace: needs a LinearPlant, got {type(plant).__name__} (use to_iosystem)")
     _single(plant)
-    control = _control()
-    b_mat = plant.param("B").reshape(plant.n, plant.n).detach().cpu().double().numpy()
-    a_mat = plant.param("A").reshape(plant.n, plant.m).detach().cpu().double().numpy()
-    return control.ss(b_mat, a_mat, np.eye(plant.n), np.zeros((plant.n, plant.m)))
+    _control()
+    return plant.to_control()
 
 
 def to_iosystem(plant: ControlAffinePlant, name: str | None = None):  # noqa: ANN201 - control.NonlinearIOSystem

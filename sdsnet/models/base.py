@@ -202,7 +202,10 @@ class LearnedInverse(InverseModel):
     controller's act) and its update eager and compiles only the plant's substeps (a compiled
     graph would be rebuilt after every growth).
     All state lives in parameters and buffers (tensors only: no ``get_extra_state`` dicts, so that
-    ``torch.load(weights_only=True)`` works); a model whose buffers change size (growing networks)
+    ``torch.load(weights_only=True)`` works), changed in place (``copy_``, ``add_``, ...: a buffer
+    replaced by a tensor of another memory layout, e.g. a column-major ``linalg.solve`` result, is
+    loaded back row-major on resume, and the BLAS may then round the next products differently);
+    a model whose buffers change size (growing networks)
     overrides ``_load_from_state_dict`` to resize them before loading. The generator's current
     state is written with every ``state_dict``.
     """

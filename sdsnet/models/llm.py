@@ -292,8 +292,9 @@ class LLMInverse(LearnedInverse):
     # Every node's local error e_rb = u_b − θ_r z_rb and the correction Σ_b h_rb e_rb z_rbᵀ/‖z_rb‖² of one
     # chunk, two ways with the same numbers. The reference lays the regressors out sample-major,
     # ``(b, N, p)``, as the rules read; the node-major layout, ``(N, p, b)``, builds them from
-    # contiguous rows and hands the matrix products operands that give the same sums bit for bit
-    # (checked for m ≥ 2: with m = 1 the BLAS takes another path, so the reference runs there).
+    # contiguous rows and hands the matrix products operands that give the same sums up to rounding (bit for
+    # bit on some CPUs, not on others: the BLAS picks its kernels per CPU; tests/test_llm.py compares within
+    # 1e-10; with m = 1 the BLAS takes another path, so the reference runs there).
     def _node_major(self) -> bool:  # (its working memory is written with out=, which autograd refuses)
         return self.m >= 2 and self.theta.device.type == "cpu"
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import ClassVar
 
 import torch
@@ -247,6 +247,65 @@ class ControlAffinePlant(ABC):
                 f"{s} in ({lo}, {hi})" for s, lo, hi in zip(self.state_names, self.domain_low, self.domain_high)
             )
             raise ValueError(f"{key}={q.tolist()} is outside the plant's domain: {bounds}")
+
+    def check_contract(self, batch: int = 3) -> None:
+        """Evaluate ``b``, ``A``, ``f``, ``solve_input`` and ``inverse`` once on a small fixed batch of
+        states inside the domain box and raise a one-line ``ValueError`` naming the class, the method,
+        what it returned and what the contract expects (shape, dtype, device), or the exception it
+        raised. Deterministic (no random draws) and cheap (a few small tensor ops): build-time use.
+
+        ``batch`` is the number of states (the plant's own B if its parameters are batched), moved
+        off n and m so that a transposed or broadcast result cannot pass by coincidence."""
+        if self.batch_size is not None:
+            batch = self.batch_size
+        else:
+            while batch in (self.n, self.m):
+                batch += 1
+        with torch.no_grad():
+            q = self.contract_states(batch)
+            u = self.clip(torch.zeros(batch, self.m, dtype=self.dtype, device=self.device))
+            vector, inputs = [(batch, self.n)], [(batch, self.m)]
+            self._checked("b", self.b, (q,), vector)
+            self._checked("A", self.A, (q,), [(batch, self.n, self.m), (1, self.n, self.m)])
+            qdot = self._checked("f", self.f, (q, u), vector)
+            self._checked("solve_input", self.solve_input, (q, torch.zeros_like(q)), inputs)
+            self._checked("inverse", self.inverse, (q, qdot), inputs)
+
+    def contract_states(self, batch: int) -> Tensor:
+        """``(batch, n)`` fixed states strictly inside the domain box, clipped to ``mid ± 1`` per state
+        (a box with an infinite side is read as ``[finite side, finite side ± 2]``, or ``[−1, 1]``)."""
+        low, high = self._domain_low, self._domain_high
+        low_f = torch.where(torch.isfinite(low), low, torch.where(torch.isfinite(high), high - 2.0, -1.0))
+        high_f = torch.where(torch.isfinite(high), high, torch.where(torch.isfinite(low), low + 2.0, 1.0))
+        mid = 0.5 * (low_f + high_f)
+        low_f, high_f = torch.maximum(low_f, mid - 1.0), torch.minimum(high_f, mid + 1.0)
+        k = torch.arange(batch, device=self.device).unsqueeze(1) + torch.arange(self.n, device=self.device)
+        frac = ((k % batch) + 1).to(self.dtype) / (batch + 1)  # in (0, 1), a different one per state
+        return low_f + frac * (high_f - low_f)
+
+    def _checked(
+        self, method: str, fn: Callable[..., Tensor], args: tuple[Tensor, ...], shapes: list[tuple[int, ...]]
+    ) -> Tensor:
+        """``fn(*args)``, or a one-line ``ValueError`` if it raises or breaks ``check_contract``'s contract."""
+        name, given = f"{type(self).__name__}.{method}", f"for a {tuple(args[0].shape)} state"
+        try:
+            out = fn(*args)
+        except Exception as exc:  # noqa: BLE001 - any failure on a valid batch is a contract violation
+            first = (str(exc).strip().splitlines() or [""])[0]
+            raise ValueError(f"{name} raised {type(exc).__name__} {given}: {first}") from exc
+        expected = " or ".join(str(s) for s in shapes)
+        if not isinstance(out, Tensor):
+            raise ValueError(f"{name} returned a {type(out).__name__} {given}; expected a tensor of shape {expected}")
+        if tuple(out.shape) not in shapes:
+            raise ValueError(f"{name} returned shape {tuple(out.shape)} {given}; expected {expected}")
+        want = str(self.dtype).removeprefix("torch.")
+        if out.dtype != self.dtype:
+            got = str(out.dtype).removeprefix("torch.")
+            raise ValueError(f"{name} returned dtype {got} {given} of a {want} plant; expected {want}")
+        if out.device != self.device:
+            where = f"{given} on {self.device}"
+            raise ValueError(f"{name} returned a tensor on {out.device} {where}; expected {self.device}")
+        return out
 
     def __repr__(self) -> str:
         shown = {k: (v.tolist() if v.numel() <= 4 else f"tensor{tuple(v.shape)}") for k, v in self.params.items()}

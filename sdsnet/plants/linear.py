@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -58,10 +59,19 @@ class LinearPlant(ControlAffinePlant):
         return self._shapes[name]
 
     def to_control(self):  # noqa: ANN201 - control.StateSpace
-        """This plant as ``control.StateSpace(B, A, I, 0)`` (python-control, extra ``control``)."""
-        from sdsnet.interop.control import to_statespace
-
-        return to_statespace(self)
+        """This plant as ``control.StateSpace(B, A, I, 0)`` (python-control, extra ``control``; also
+        ``sdsnet.interop.control.to_statespace``). One parameter set only: ``ValueError`` if batched."""
+        try:
+            import control
+        except ImportError as exc:  # pragma: no cover - depends on the environment
+            raise ImportError('LinearPlant.to_control needs python-control: pip install -e ".[control]"') from exc
+        if self.batch_size is not None:
+            raise ValueError(
+                f"to_control: the plant's parameters are batched (B = {self.batch_size}); a control system is one plant"
+            )
+        b_mat = self.param("B").reshape(self.n, self.n).detach().cpu().double().numpy()
+        a_mat = self.param("A").reshape(self.n, self.m).detach().cpu().double().numpy()
+        return control.ss(b_mat, a_mat, np.eye(self.n), np.zeros((self.n, self.m)))
 
     def init_options(self) -> dict[str, object]:
         return {"domain_radius": self.domain_radius}

@@ -22,7 +22,7 @@ from sdsnet.control.controllers import Controller
 from sdsnet.models.base import InverseModel
 from sdsnet.plants.base import ControlAffinePlant
 from sdsnet.run.builders import Setup, build_controller, simulate
-from sdsnet.run.config import group_config
+from sdsnet.run.config import compose_config, group_config
 from sdsnet.sim.rollout import RolloutResult
 
 
@@ -195,7 +195,7 @@ def tracking_row(result: RolloutResult, i: int, ref: int, name: str, label: str,
 
 
 def grasp_row(name: str, label: str, run: dict) -> dict:
-    """A table row from one case's ``arm_grasp`` metrics (``sdsnet.run.arm_grasp.grasp_metrics``)."""
+    """A table row from one case's ``arm_grasp`` metrics (``sdsnet.experiments.arm_grasp.grasp_metrics``)."""
     return {
         "benchmark": name,
         "controller": label,
@@ -206,3 +206,12 @@ def grasp_row(name: str, label: str, run: dict) -> dict:
         "peak_deviation_after_release": run["max_dev_after_release_rad"],
         "diverged": run["diverged"],
     }
+
+
+def compose_benchmark(cfg: DictConfig, name: str, overrides: list[str]) -> DictConfig:
+    """The shipped ``experiment=<name>`` config with the run's device, dtype, seed, smoke and
+    measurement noise, then ``overrides``; its own outputs off (the comparison writes them)."""
+    ov = [f"experiment={name}", f"device={cfg.device}", f"dtype={cfg.dtype}", f"seed={cfg.seed}"]
+    ov += [f"smoke={str(bool(cfg.get('smoke', False))).lower()}", f"sim.measurement_noise={cfg.sim.measurement_noise}"]
+    ov += [*overrides, "output.tensorboard=false", "output.figure=false", "output.checkpoint=false"]
+    return compose_config(ov)

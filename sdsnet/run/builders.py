@@ -4,7 +4,9 @@ from a resolved config, each validated before anything runs; every experiment us
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
+from functools import cache
 from typing import Any, Optional
 
 import torch
@@ -13,10 +15,12 @@ from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig, OmegaConf
 from torch import Tensor
 
+from sdsnet import registry
 from sdsnet.control.controllers import Controller
 from sdsnet.models.base import InverseModel, LearnedInverse, MixedInverse
 from sdsnet.perturbations.mismatch import ParameterMismatch, Perturbation
 from sdsnet.plants.base import ControlAffinePlant, as_dtype
+from sdsnet.run.config import group_config, group_options
 from sdsnet.sim.rollout import Protocol, RolloutResult, rollout
 
 CASE_KEYS = {"model", "feedback", "perturbed", "gain", "plant_params", "plant_scale"}
@@ -65,13 +69,14 @@ class Setup:
 
 
 def instantiate_checked(node: DictConfig, key: str, **kwargs: object) -> object:
-    """``hydra.utils.instantiate`` that lets a constructor's ``ValueError`` through as a ``ValueError``.
+    """``hydra.utils.instantiate`` that lets a constructor's ``ValueError`` through as a ``ValueError``;
+    a plant is also held to its contract (``ControlAffinePlant.check_contract``: shapes, dtype, device).
 
     Hydra wraps constructor errors in ``InstantiationException``; the message we want the user to
     see (key, value, allowed range) is the original one.
     """
     try:
-        return instantiate(node, **kwargs)
+        obj = instantiate(node, **kwargs)
     except InstantiationException as exc:
         cause = exc.__cause__
         while isinstance(cause, InstantiationException) and cause.__cause__ is not None:
@@ -79,6 +84,9 @@ def instantiate_checked(node: DictConfig, key: str, **kwargs: object) -> object:
         if isinstance(cause, (ValueError, TypeError)):
             raise ValueError(f"{key}: {cause}") if isinstance(cause, TypeError) else cause from exc
         raise
+    if isinstance(obj, ControlAffinePlant):  # a wrong shape fails here, not deep inside a rollout
+        obj.check_contract()
+    return obj
 
 
 def check_seed(seed: object) -> int:
@@ -96,8 +104,6 @@ def runtime(cfg: DictConfig) -> tuple[torch.device, torch.dtype]:
 
 def option_name(group: str, node: DictConfig) -> str:
     """The shipped option of ``group`` whose ``_target_`` is ``node._target_`` (for messages), else the class."""
-    from sdsnet.run.config import group_config, group_options
-
     target = str(node.get("_target_"))
     for name in group_options(group):
         try:
@@ -108,11 +114,27 @@ def option_name(group: str, node: DictConfig) -> str:
     return target.rsplit(".", 1)[-1]
 
 
+INTERPOLATION = re.compile(r"^\$\{([A-Za-z_][\w.]*)\}$")
+
+
+@cache
+def interpolated_options(group: str) -> dict[str, str]:
+    """The shipped options of ``group`` whose whole node is another node (``perturbation=task`` is
+    ``perturbation: ${task.perturbation}``): option -> the dotted key it points at."""
+    raws = {name: OmegaConf.to_container(group_config(group, name), resolve=False) for name in group_options(group)}
+    matches = {name: INTERPOLATION.match(str(raw.get(group))) for name, raw in raws.items()}
+    return {name: match.group(1) for name, match in matches.items() if match}
+
+
+def group_choice(cfg: DictConfig, group: str) -> str:
+    """The shipped option ``cfg[group]`` comes from (for messages): the one it points at, else by ``_target_``."""
+    raw = OmegaConf.to_container(cfg, resolve=False).get(group)
+    pointed = [name for name, path in interpolated_options(group).items() if raw == f"${{{path}}}"]
+    return pointed[0] if pointed else option_name(group, cfg[group])
+
+
 def plant_option(plant: ControlAffinePlant) -> str:
     """The shipped ``plant=`` option whose class ``plant`` is (for messages), else the class name."""
-    from sdsnet import registry
-    from sdsnet.run.config import group_config, group_options
-
     for name in group_options("plant"):
         if registry.lookup("plant", group_config("plant", name).get("_target_")) is type(plant):
             return name
@@ -120,16 +142,23 @@ def plant_option(plant: ControlAffinePlant) -> str:
 
 
 def build_plant(cfg: DictConfig, device: torch.device, dtype: torch.dtype) -> ControlAffinePlant:
-    """The nominal plant of ``cfg.plant`` on ``device`` in ``dtype``."""
+    """The nominal plant of ``cfg.plant`` on ``device`` in ``dtype``, its contract checked."""
     return instantiate_checked(cfg.plant, "plant", dtype=dtype, device=device)
 
 
 def build_perturbation(cfg: DictConfig, nominal: ControlAffinePlant) -> Perturbation:
     """``cfg.perturbation``, checked against the plant: a perturbation that does not fit it (a payload
     on a plant without one, a parameter the plant does not have) fails in one line naming both groups."""
-    def names() -> tuple[str, str]:  # only for the message: it reads the shipped option files
-        return option_name("perturbation", cfg.perturbation), option_name("plant", cfg.plant)
 
+    def names() -> tuple[str, str]:  # only for the message: it reads the shipped option files
+        return group_choice(cfg, "perturbation"), option_name("plant", cfg.plant)
+
+    if not cfg.perturbation.get("_target_"):  # e.g. keys added to a group whose option points at another node
+        points = "; ".join(f"perturbation={k}: +{v}.KEY=..." for k, v in interpolated_options("perturbation").items())
+        raise ValueError(
+            f"perturbation={OmegaConf.to_container(cfg.perturbation)} has no _target_: choose one with "
+            f"perturbation={'|'.join(group_options('perturbation'))} and set its keys ({points})"
+        )
     try:
         perturbation: Perturbation = instantiate_checked(cfg.perturbation, "perturbation")
     except ValueError as exc:  # e.g. an experiment's model_scale given to a payload perturbation

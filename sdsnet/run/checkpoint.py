@@ -27,11 +27,13 @@ from collections.abc import Callable
 from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
 
 import sdsnet
-from sdsnet import registry
+from sdsnet import plugins, registry
 from sdsnet.models.base import InverseModel, LearnedInverse
 from sdsnet.plants.base import ControlAffinePlant
+from sdsnet.run.construct import saved_sizes
 
 FORMAT = "sdsnet-checkpoint-v1"  # the family tag of every format version (see the module docstring)
 FORMAT_VERSION = 2
@@ -50,8 +52,11 @@ SLOT_KINDS = {
     ("experiment", "fel", "network", "optimizer"): "optimizer",
 }
 PARTIAL_SLOTS = {("network", "optimizer"), ("experiment", "fel", "network", "optimizer")}  # `_partial_: true` ok
-# experiment.runner: a function of an sdsnet.run module, ``sdsnet.run.<module>.<function>``
-RUNNER = re.compile(r"^sdsnet\.run\.[A-Za-z][A-Za-z0-9_]*\.[A-Za-z][A-Za-z0-9_]*$")
+# experiment.runner (format v1 files): a function of an experiment module, as v1 named it
+# (``sdsnet.run.<module>.<function>``) or in today's layout (``sdsnet.experiments.<module>[.<sub>].<function>``)
+RUNNER = re.compile(
+    r"^sdsnet\.(run\.[A-Za-z][A-Za-z0-9_]*|experiments(\.[A-Za-z][A-Za-z0-9_]*){1,2})\.[A-Za-z][A-Za-z0-9_]*$"
+)
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 PLAIN = (bool, int, float, str)
 
@@ -61,7 +66,7 @@ class CheckpointError(Exception):
 
 
 # ------------------------------------------------------------------------------------------ helpers
-def _one_line(exc: BaseException, limit: int = 300) -> str:
+def one_line(exc: BaseException, limit: int = 300) -> str:
     """``exc``'s message on one line (its lines joined), at most ``limit`` characters."""
     lines = [line.strip() for line in str(exc).strip().splitlines() if line.strip()]
     text = " ".join(lines) or type(exc).__name__
@@ -106,8 +111,6 @@ def _check_plain(obj: object, key: str) -> None:
 
 
 def _plain_config(cfg: object) -> dict:
-    from omegaconf import OmegaConf
-
     if OmegaConf.is_config(cfg):
         return OmegaConf.to_container(cfg, resolve=True)
     return copy.deepcopy(dict(cfg))
@@ -140,7 +143,7 @@ def check_config_safe(config: object, source: object) -> None:
     if runner is not None and not (isinstance(runner, str) and RUNNER.match(runner)):
         raise CheckpointError(
             f"checkpoint {source}: experiment.runner={_short(runner)} is not allowed in a checkpoint "
-            "(only sdsnet.run.<module>.<function>)"
+            "(only sdsnet.run.<module>.<function> or sdsnet.experiments.<module>.<function>)"
         )
 
 
@@ -175,8 +178,8 @@ def _check_special(parent: tuple, key: str, value: object, source: object) -> No
             )
         if registry.lookup(kind, value) is None:
             raise CheckpointError(
-                f"checkpoint {source}: {where}={_short(value)} is not a registered sdsnet {kind} "
-                f"(register it with sdsnet.registry.register({kind!r}, cls) to load this checkpoint)"
+                f"checkpoint {source}: {where}={_short(value)} is not a registered sdsnet {kind}"
+                f"{plugins.hint(value)} (a plugin package registers it with sdsnet.registry.register({kind!r}, cls))"
             )
         return
     if key == "_partial_" and parent in PARTIAL_SLOTS and value is True:
@@ -187,41 +190,13 @@ def _check_special(parent: tuple, key: str, value: object, source: object) -> No
     )
 
 
-# ------------------------------------------------------------------------------------------ building
-def _kwargs(node: dict) -> dict:
-    """A config node's constructor arguments: its plain values (copied), without ``_target_`` / ``_partial_``."""
-    return copy.deepcopy({k: v for k, v in node.items() if k not in ("_target_", "_partial_")})
-
-
-def _construct(kind: str, node: object, key: str, **runtime: object) -> object:
-    """The registered ``kind`` class named by ``node['_target_']``, built from ``node``'s plain values."""
-    if not isinstance(node, dict):
-        raise ValueError(f"{key}: no config")
-    cls = registry.lookup(kind, node.get("_target_"))
-    if cls is None:
-        raise ValueError(f"{key}._target_={node.get('_target_')!r} is not a registered sdsnet {kind}")
-    return cls(**{**_kwargs(node), **runtime})
-
-
-def _build_plant(config: dict, device: torch.device | str, dtype: torch.dtype) -> ControlAffinePlant:
-    return _construct("plant", config.get("plant"), "plant", dtype=dtype, device=device)
-
-
-def _sizes(data: dict) -> tuple[int, int]:
-    """``(n, m)`` of a checkpoint: its own, else those of the saved plant (built from the registry)."""
-    if "n" in data and "m" in data:
-        return int(data["n"]), int(data["m"])
-    plant = _build_plant(data["config"], "cpu", torch.float64)
-    return int(plant.n), int(plant.m)
-
-
 # ------------------------------------------------------------------------------------------ versions
 def upgrade_v1_to_v2(data: dict) -> dict:
     """A format-version-1 checkpoint dict as version 2: ``format_version``, ``sdsnet_version``,
     ``torch_version`` (``None``: v1 did not record it) and ``n``, ``m`` (from the saved plant,
     built through the registry). The input is not changed."""
     out = dict(data)
-    out["n"], out["m"] = _sizes(data)
+    out["n"], out["m"] = saved_sizes(data)
     out["sdsnet_version"] = str(data["version"])
     out.setdefault("torch_version", None)
     out["format_version"] = 2
@@ -250,7 +225,7 @@ def migrate(data: dict, source: object = "<checkpoint>") -> dict:
             raise
         except Exception as exc:  # noqa: BLE001 - any failure of an upgrade is a bad file
             raise CheckpointError(
-                f"checkpoint {source}: cannot upgrade from format version {version}: {_one_line(exc)}"
+                f"checkpoint {source}: cannot upgrade from format version {version}: {one_line(exc)}"
             ) from exc
         version = data["format_version"]
     return data
@@ -346,6 +321,7 @@ def read_checkpoint(path: Path | str) -> dict:
     ``FORMAT_VERSION``, a newer one refused; the config must pass ``check_config_safe``. Returns the
     version-2 dict (module docstring) with ``source``, the path as a string, added.
     """
+    plugins.load()  # a checkpoint may name a plugin's classes
     path = Path(path)
     if not path.exists():
         raise CheckpointError(f"checkpoint {path} does not exist")
@@ -373,9 +349,9 @@ def read_checkpoint(path: Path | str) -> dict:
     check_config_safe(data["config"], path)
     if "n" not in data or "m" not in data:  # written by save_checkpoint without sizes
         try:
-            data["n"], data["m"] = _sizes(data)
+            data["n"], data["m"] = saved_sizes(data)
         except Exception as exc:  # noqa: BLE001
-            raise CheckpointError(f"checkpoint {path}: cannot tell n and m: {_one_line(exc)}") from exc
+            raise CheckpointError(f"checkpoint {path}: cannot tell n and m: {one_line(exc)}") from exc
     missing = [k for k in REQUIRED_V2 if k not in data]
     if missing:
         raise CheckpointError(f"checkpoint {path} is incomplete: missing {missing}")

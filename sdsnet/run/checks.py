@@ -1,12 +1,16 @@
 """Range checks of an experiment's plain keys: a ``ValueError`` naming ``experiment.<key>``, the value
-and the allowed range, raised before any work starts (the PDA experiments' settings)."""
+and the allowed range, raised before any work starts (the PDA experiments' settings); a node's keys
+against its schema (``check_keys``), a list of seeds (``check_seeds``) and the schema of a perturbation
+factor D (``FactorSpec``, shared by ``gain_study`` and ``uub``)."""
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Any
 
 from hydra.utils import get_class
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 
 def check_int(exp: DictConfig, key: str, low: int) -> int:
@@ -65,3 +69,30 @@ def check_pair(key: str, value: object) -> list[float]:
     if not isinstance(value, (list, tuple)) or len(value) != 2 or not all(isinstance(v, (int, float)) for v in value):
         raise ValueError(f"experiment.{key}={value!r} must be a list of 2 numbers")
     return [float(v) for v in value]
+
+def check_keys(node: DictConfig | dict, schema: type, key: str) -> dict:
+    """``node`` as a plain dict, refusing keys that ``schema`` (a dataclass) does not have: the schema
+    already refuses them at compose time, except those forced in with ``+key=value``."""
+    raw = OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else dict(node or {})
+    allowed = set(schema.__dataclass_fields__)
+    unknown = sorted(set(raw) - allowed)
+    if unknown:
+        raise ValueError(f"{key}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
+    return raw
+
+
+def check_seeds(exp: DictConfig) -> list[int]:
+    """``experiment.seeds``: a non-empty list of distinct integers >= 0."""
+    seeds = list(exp.seeds)
+    bad = [s for s in seeds if isinstance(s, bool) or not isinstance(s, int) or s < 0]
+    if not seeds or bad or len(set(seeds)) != len(seeds):
+        raise ValueError(f"experiment.seeds={seeds}: needs at least one seed, each an integer >= 0 and given once")
+    return seeds
+
+
+@dataclass
+class FactorSpec:
+    """One perturbation factor of ``experiment.sign_check.factors``: D = R(rotation_deg) diag(scale)."""
+
+    rotation_deg: float = 0.0
+    scale: Any = 1.0

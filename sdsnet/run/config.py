@@ -1,4 +1,5 @@
-"""The shipped configs (``sdsnet/conf``, found through the installed package, never the source tree)."""
+"""The configs: sdsnet's (``sdsnet/conf``, found through the installed package, never the source tree) and
+those of the installed plugins (``sdsnet.plugins``), composed as the command line would compose them."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ from importlib import resources
 from hydra import compose, initialize_config_module
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import DictConfig, OmegaConf
+
+from sdsnet import plugins
 
 CONFIG_MODULE = "sdsnet.conf"
 CONFIG_PATH = "pkg://" + CONFIG_MODULE
@@ -20,6 +23,7 @@ def compose_config(overrides: list[str], config_name: str = "train") -> DictConf
     Outside a Hydra app the composed configs are kept for the process (a compose costs ~0.3 s and a
     comparison composes each of its benchmarks; a caller may change what it gets: each call returns
     its own copy)."""
+    plugins.load()  # their schemas and configs are part of what composes
     if GlobalHydra.instance().is_initialized():
         return compose(config_name=config_name, overrides=list(overrides))
     key = (config_name, tuple(overrides))
@@ -32,20 +36,30 @@ def compose_config(overrides: list[str], config_name: str = "train") -> DictConf
 _COMPOSED: dict[tuple[str, tuple[str, ...]], DictConfig] = {}  # compose_config's, outside a Hydra app
 
 
-def group_options(group: str) -> list[str]:
-    """The options of config group ``group`` shipped in the package (``sdsnet/conf/<group>/*.yaml``)."""
-    folder = resources.files(CONFIG_MODULE).joinpath(group)
+def _providers() -> list[str]:
+    """The config packages in search-path order: sdsnet's, then each loaded plugin's ``conf``."""
+    return [CONFIG_MODULE, *(p.conf.removeprefix("pkg://") for p in plugins.load() if p.conf is not None)]
+
+
+def _options(module: str, group: str) -> list[str]:
+    folder = resources.files(module).joinpath(group)
     if not folder.is_dir():
         return []
     return sorted(p.name[: -len(".yaml")] for p in folder.iterdir() if p.name.endswith(".yaml"))
 
 
+def group_options(group: str) -> list[str]:
+    """The options of config group ``group``: sdsnet's (``sdsnet/conf/<group>/*.yaml``), then those the
+    installed plugins add (an option sdsnet ships is sdsnet's), in name order."""
+    return sorted({name for module in _providers() for name in _options(module, group)})
+
+
 def group_config(group: str, name: str) -> DictConfig:
-    """The shipped ``<group>/<name>.yaml`` as a config node; ``ValueError`` naming the options otherwise."""
-    options = group_options(group)
-    if name not in options:
-        raise ValueError(f"{group}={name!r} is not a shipped config; allowed: {options}")
-    text = resources.files(CONFIG_MODULE).joinpath(group, f"{name}.yaml").read_text()
-    node = OmegaConf.create(text)
-    assert isinstance(node, DictConfig)
-    return node
+    """``<group>/<name>.yaml`` as a config node (sdsnet's, else the first plugin's that has it, as Hydra
+    would choose it); ``ValueError`` naming the options otherwise."""
+    for module in _providers():
+        if name in _options(module, group):
+            node = OmegaConf.create(resources.files(module).joinpath(group, f"{name}.yaml").read_text())
+            assert isinstance(node, DictConfig)
+            return node
+    raise ValueError(f"{group}={name!r} is not a config option; allowed: {group_options(group)}")

@@ -34,7 +34,9 @@ import torch  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
+from torch.utils.tensorboard.summary import hparams  # noqa: E402
 
+from sdsnet.run.checkpoint import run_checkpoint  # noqa: E402
 from sdsnet.run.logger import RunLogger  # noqa: E402
 from sdsnet.run.metrics import write_json  # noqa: E402
 
@@ -145,8 +147,6 @@ class RunContext:
         """``checkpoint.pt`` (atomic, tensors and primitives only) when ``output.checkpoint`` is on."""
         if not bool(self.output.checkpoint):
             return
-        from sdsnet.run.checkpoint import run_checkpoint
-
         self.checkpoint_path = self.out_dir / "checkpoint.pt"
         run_checkpoint(self.checkpoint_path, self.cfg, network, controller_state, **extra)
 
@@ -161,8 +161,6 @@ class RunContext:
         """The run's configuration and final metrics in TensorBoard's hparams plugin (one row per run)."""
         if not bool(self.output.tensorboard):
             return
-        from torch.utils.tensorboard.summary import hparams
-
         container = OmegaConf.to_container(self.cfg, resolve=True)
         hp: dict[str, object] = {"seed": self.seed, "device": str(self.cfg.device), "dtype": str(self.cfg.dtype)}
         for group in HPARAM_GROUPS:

@@ -8,22 +8,26 @@ the run. The scripts (``sdsnet.cli``) only wrap these functions in Hydra; tests 
 
 from __future__ import annotations
 
+import copy
 import logging
 import re
 from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any, ClassVar
 
+from hydra.core.hydra_config import HydraConfig
+from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.utils import get_class
 from omegaconf import DictConfig, OmegaConf, open_dict
 from omegaconf.errors import ConfigKeyError, ValidationError
 
 from sdsnet import registry
 from sdsnet.models.base import InverseModel
-from sdsnet.run.builders import runtime
+from sdsnet.run.builders import interpolated_options, runtime
 from sdsnet.run.checkpoint import CheckpointError, read_checkpoint
 from sdsnet.run.context import RunContext
 from sdsnet.run.rebuild import rebuild_network
+from sdsnet.run.schema import store as store_schema
 from sdsnet.sim.compiled import check_compile
 
 log = logging.getLogger("sdsnet")
@@ -35,9 +39,10 @@ class Experiment(ABC):
     Contract for a subclass:
 
     - ``schema``: the dataclass of its ``experiment:`` config node (its ``_target_`` defaults to the
-      class), registered in Hydra's ``ConfigStore`` as ``schema/experiment/<schema_name>`` (module
-      listed in ``sdsnet.run.schema.MODULES``) and named first in the experiment's YAML defaults,
-      so an unknown key or a wrong type fails at compose time;
+      class), stored in Hydra's ``ConfigStore`` as ``schema/experiment/<schema_name>`` when the class
+      is registered (``sdsnet.registry.register("experiment", cls)``, in the module that defines it:
+      one of ``sdsnet.experiments`` or a plugin's, ``sdsnet.plugins``) and named first in the
+      experiment's YAML defaults, so an unknown key or a wrong type fails at compose time;
     - ``__init__(cfg, network=None)`` builds and validates everything the run needs and runs
       nothing (a bad value raises ``ValueError`` naming the key, the value and the allowed range);
       ``network`` is a model to use instead of the configured one (evaluation of a checkpoint);
@@ -74,11 +79,18 @@ class Experiment(ABC):
         raise CheckpointError(f"resume={cfg.resume}: experiment {cls.__name__} cannot be resumed")
 
 
+registry.define_kind("experiment", Experiment, on_register=store_schema)
+
+
 def experiment_class(cfg: DictConfig) -> type[Experiment]:
-    """The class named by ``experiment._target_`` (a subclass of ``Experiment``)."""
+    """The class named by ``experiment._target_`` (a subclass of ``Experiment``): a registered one by
+    any of its names (also the names of an older layout), else imported by that path."""
     target = cfg.experiment.get("_target_")
     if not target:
         raise ValueError(f"experiment {cfg.experiment.get('name')}: no experiment._target_ (an Experiment class)")
+    known = registry.lookup("experiment", str(target))
+    if known is not None:
+        return known
     try:
         cls = get_class(str(target))
     except Exception as exc:  # noqa: BLE001 - hydra raises several types for a bad path
@@ -91,8 +103,6 @@ def experiment_class(cfg: DictConfig) -> type[Experiment]:
 def explicit_overrides() -> set[str] | None:
     """Keys and groups set on the command line (``None`` outside a Hydra run)."""
     try:
-        from hydra.core.hydra_config import HydraConfig
-
         if not HydraConfig.initialized():
             return None
         return {o.split("=", 1)[0].lstrip("+~") for o in HydraConfig.get().overrides.task if "=" in o}
@@ -153,9 +163,42 @@ def check_run_keys(cfg: DictConfig) -> None:
         raise ValueError(f"experiment.name={name!r} must be a plain name (letters, digits, _ . + -)")
 
 
+BUILT_GROUPS = ("plant", "network", "controller", "perturbation")  # the groups whose node is instantiated
+
+
+def follow_interpolated_groups(cfg: DictConfig) -> DictConfig:
+    """Keys added to a group whose option is another node: merged into that node.
+
+    ``perturbation=task`` is ``perturbation: ${task.perturbation}``; ``+perturbation.plant_scale.beta=1.2``
+    replaces that interpolation with ``{plant_scale: {beta: 1.2}}``, which has no ``_target_``. Such a
+    node (a mapping without ``_target_`` where the group has an option pointing at a node that has one)
+    is read as ``+task.perturbation.plant_scale.beta=1.2``: merged into ``task.perturbation`` (its own
+    keys win), and the group points at it again. A key the pointed-at node already has needs ``++``
+    (``++perturbation.plant_scale.gamma=1.2``: Hydra's ``+`` sees it through the interpolation and
+    refuses, naming ``++``). Anything else is left to the builders' checks."""
+    for group in BUILT_GROUPS:
+        if group not in cfg or OmegaConf.is_interpolation(cfg, group) or not isinstance(cfg[group], DictConfig):
+            continue
+        if "_target_" in cfg[group]:
+            continue
+        nodes = {p: OmegaConf.select(cfg, p) for p in interpolated_options(group).values()}
+        paths = sorted(p for p, node in nodes.items() if isinstance(node, DictConfig) and "_target_" in node)
+        if len(paths) > 1:
+            raise ValueError(f"{group}: keys given without a _target_; set them on one of {paths} instead")
+        if not paths:
+            continue
+        cfg = copy.deepcopy(cfg)
+        with open_dict(cfg):
+            merged = OmegaConf.merge(OmegaConf.select(cfg, paths[0]), cfg[group])
+            OmegaConf.update(cfg, paths[0], merged, merge=False)
+            cfg[group] = "${" + paths[0] + "}"
+        log.info("%s: the keys given are merged into %s, which %s points at", group, paths[0], group)
+    return cfg
+
+
 def make_experiment(cfg: DictConfig, network: InverseModel | None = None) -> Experiment:
     """Build (and so validate) the configured experiment; nothing runs."""
-    cfg = apply_smoke(cfg)
+    cfg = apply_smoke(follow_interpolated_groups(cfg))
     cls = experiment_class(cfg)
     check_run_keys(cfg)
     check_schema(cls, cfg)
@@ -227,9 +270,6 @@ PROTOCOL_GROUPS = ("experiment", "perturbation", "plant", "sim", "task")
 def _with_checkpoint_protocol(cfg: DictConfig, saved: dict) -> DictConfig:
     """Under a Hydra run without ``experiment=`` on the command line: the checkpoint's experiment,
     perturbation, plant and simulation settings, then the command line's overrides of their keys."""
-    from hydra.core.hydra_config import HydraConfig
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-
     if not HydraConfig.initialized():
         return cfg
     task = list(HydraConfig.get().overrides.task)

@@ -1,6 +1,6 @@
 """Online learning (SPEC §2.6), the science: the budget (``TrainSettings``), the probe that compares the
 network with the analytic inverse, and the loop body ``OnlineLearner.run_episode`` (measure →
-control → step the plant → learn). ``sdsnet.run.online.Learn`` runs it as an experiment."""
+control → step the plant → learn). ``sdsnet.experiments.learn.Learn`` runs it as an experiment."""
 
 from __future__ import annotations
 

@@ -17,22 +17,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+from omegaconf import DictConfig
 
 from sdsnet import registry
 from sdsnet.control.controllers import Controller
 from sdsnet.models.base import InverseModel, LearnedInverse
 from sdsnet.perturbations.mismatch import Perturbation
 from sdsnet.plants.base import ControlAffinePlant, as_dtype
-from sdsnet.run.checkpoint import (
-    CheckpointError,
-    _build_plant,
-    _construct,
-    _kwargs,
-    _one_line,
-    _sizes,
-    check_config_safe,
-    read_checkpoint,
-)
+from sdsnet.run.checkpoint import CheckpointError, check_config_safe, one_line, read_checkpoint
+from sdsnet.run.construct import build_saved_plant, construct, plain_kwargs, saved_sizes
 
 
 def _optimizer_factory(node: dict) -> Callable:
@@ -40,13 +33,13 @@ def _optimizer_factory(node: dict) -> Callable:
     cls = registry.lookup("optimizer", node.get("_target_"))
     if cls is None:
         raise ValueError(f"network.optimizer._target_={node.get('_target_')!r} is not a registered sdsnet optimizer")
-    return functools.partial(cls, **_kwargs(node))
+    return functools.partial(cls, **plain_kwargs(node))
 
 
 def _build_perturbation(config: dict) -> Perturbation:
     if "perturbation" not in config:
         return Perturbation()
-    return _construct("perturbation", config["perturbation"], "perturbation")
+    return construct("perturbation", config["perturbation"], "perturbation")
 
 
 def _region(ckpt: dict) -> tuple[list[float], list[float]]:
@@ -79,7 +72,7 @@ def load_network_state(network: InverseModel, ckpt: dict, source: object | None 
     try:
         network.load_state_dict({k: v.to(device) for k, v in state.items()})
     except Exception as exc:  # noqa: BLE001 - RuntimeError, KeyError or a model's own resize errors
-        raise CheckpointError(f"checkpoint {source}: model tensors do not fit the network: {_one_line(exc)}") from exc
+        raise CheckpointError(f"checkpoint {source}: model tensors do not fit the network: {one_line(exc)}") from exc
     return network
 
 
@@ -108,16 +101,16 @@ def rebuild_network(
         dtype_ = _dtype_of(config, dtype)
         device_ = torch.device(device)
         cls = registry.lookup("network", net_cfg["_target_"])
-        hyper = _kwargs(net_cfg)
+        hyper = plain_kwargs(net_cfg)
         if issubclass(cls, LearnedInverse):
             if isinstance(hyper.get("optimizer"), dict):
                 hyper["optimizer"] = _optimizer_factory(net_cfg["optimizer"])
             hyper.update(copy.deepcopy(ckpt.get("network_kwargs") or {}))
-            n, m = _sizes(ckpt)
+            n, m = saved_sizes(ckpt)
             low, high = _region(ckpt)
             network = cls(n=n, m=m, region_low=low, region_high=high, **hyper)
         else:
-            nominal = _build_plant(config, device_, dtype_)
+            nominal = build_saved_plant(config, device_, dtype_)
             perturbation = _build_perturbation(config)
             perturbation.validate(nominal)
             hyper.update(copy.deepcopy(ckpt.get("network_kwargs") or {}))
@@ -126,7 +119,7 @@ def rebuild_network(
     except CheckpointError:
         raise
     except Exception as exc:  # noqa: BLE001 - a constructor's ValueError / TypeError, a bad device
-        raise CheckpointError(f"checkpoint {source}: the network cannot be rebuilt: {_one_line(exc)}") from exc
+        raise CheckpointError(f"checkpoint {source}: the network cannot be rebuilt: {one_line(exc)}") from exc
     load_network_state(network, ckpt, source)
     return network.eval()
 
@@ -170,12 +163,12 @@ def _build_controller(config: dict, network: InverseModel, plant: ControlAffineP
     kwargs: dict = {}
     field = node.get("speed_field")
     if isinstance(field, dict):
-        kwargs["speed_field"] = _construct("speed_field", field, "controller.speed_field")
+        kwargs["speed_field"] = construct("speed_field", field, "controller.speed_field")
     sim = config.get("sim")
     if not isinstance(sim, dict) or "control_dt" not in sim:
         raise ValueError("the saved config has no sim.control_dt")
     rest = {k: v for k, v in node.items() if k != "speed_field"}
-    return _construct(
+    return construct(
         "controller",
         rest,
         "controller",
@@ -196,10 +189,10 @@ def open_checkpoint(
     network = rebuild_network(data, device, dtype, source=path)
     config = data["config"]
     try:
-        plant = _build_plant(config, torch.device(device), _dtype_of(config, dtype))
+        plant = build_saved_plant(config, torch.device(device), _dtype_of(config, dtype))
         controller = _build_controller(config, network, plant)
     except Exception as exc:  # noqa: BLE001
-        reason = _one_line(exc)
+        reason = one_line(exc)
         raise CheckpointError(f"checkpoint {path}: the plant or controller cannot be rebuilt: {reason}") from exc
     return Checkpoint(
         path=Path(path),
@@ -219,3 +212,16 @@ def open_checkpoint(
 
 
 __all__ = ["Checkpoint", "load_network", "load_network_state", "open_checkpoint", "rebuild_network"]
+
+
+def checkpoint_network(cfg: DictConfig, path: str, device: torch.device, dtype: torch.dtype) -> InverseModel:
+    """The network of the checkpoint at ``path`` (through sdsnet's registry, its tensors loaded),
+    which must have been made for this analysis's plant."""
+    ckpt = read_checkpoint(path)
+    saved = ckpt["config"].get("plant") or {}
+    if saved.get("_target_") != cfg.plant._target_:
+        raise CheckpointError(
+            f"checkpoint {path} was made for plant {saved.get('_target_')}, "
+            f"but this analysis uses {cfg.plant._target_}; pass the matching plant=..."
+        )
+    return rebuild_network(ckpt, device=device, dtype=dtype, source=path)

@@ -4,58 +4,41 @@ Each experiment class carries its schema (``Experiment.schema``, a dataclass) an
 stored under (``Experiment.schema_name``); its YAML file names it first in its defaults list
 (``- /schema/experiment@experiment: <schema_name>``), so a key the schema does not know, or a value
 of the wrong type, fails when the config is composed — in a YAML file as well as on the command
-line. Range checks stay in the constructors. A new experiment module is added to ``MODULES``.
+line. Range checks stay in the constructors.
+
+No list of experiments lives here: registering an experiment class (``sdsnet.registry.register(
+"experiment", cls)``, which sdsnet's own experiments and a plugin's do on import) stores its schema
+(``store``), and ``sdsnet.plugins.load`` imports them before a config is composed.
 """
 
 from __future__ import annotations
 
-from importlib import import_module
-
 from hydra.core.config_store import ConfigStore
 
-MODULES = (
-    "sdsnet.run.tracking",
-    "sdsnet.run.online",
-    "sdsnet.run.arm_grasp",
-    "sdsnet.run.compare",
-    "sdsnet.run.sp_arm",
-    "sdsnet.run.gain_study",
-    "sdsnet.run.uub",
-    "sdsnet.run.noise_study",
-    "sdsnet.run.pda_obstacles",
-    "sdsnet.run.pda_bioreactor",
-    "sdsnet.run.param_efficiency",
-    "sdsnet.run.learn_compare",
-    "sdsnet.run.learn_arm",
-)
+from sdsnet import registry
 
-_registered = False
+GROUP = "schema/experiment"
+
+
+def store(cls: type) -> None:
+    """Store ``cls.schema`` as ``schema/experiment/<cls.schema_name>`` (a class without a schema name,
+    such as a base other experiments extend, is registered without one). Two registered classes may
+    not share a schema name (``ValueError`` naming both)."""
+    name = getattr(cls, "schema_name", "")
+    if not name:
+        return
+    for other in registry.classes("experiment"):
+        if other is not cls and getattr(other, "schema_name", "") == name:
+            raise ValueError(
+                f"experiment {registry.canonical_name(cls)}: schema_name={name!r} is already "
+                f"{registry.canonical_name(other)}'s"
+            )
+    schema = getattr(cls, "schema", None)
+    if not isinstance(schema, type) or not hasattr(schema, "__dataclass_fields__"):
+        raise TypeError(f"experiment {registry.canonical_name(cls)}: schema must be a dataclass, got {schema!r}")
+    ConfigStore.instance().store(group=GROUP, name=name, node=schema)
 
 
 def experiment_classes() -> dict[str, type]:
-    """Schema name -> experiment class, over the experiment modules of ``MODULES``."""
-    from sdsnet.run.experiment import Experiment
-
-    out: dict[str, type] = {}
-    for name in MODULES:
-        module = import_module(name)
-        for obj in vars(module).values():
-            if (
-                isinstance(obj, type)
-                and issubclass(obj, Experiment)
-                and obj.__module__ == name
-                and getattr(obj, "schema_name", None)
-            ):
-                out[obj.schema_name] = obj
-    return out
-
-
-def register() -> None:
-    """Store every experiment schema as ``schema/experiment/<schema_name>`` (idempotent)."""
-    global _registered
-    if _registered:
-        return
-    _registered = True
-    cs = ConfigStore.instance()
-    for name, cls in experiment_classes().items():
-        cs.store(group="schema/experiment", name=name, node=cls.schema)
+    """Schema name -> experiment class, over the registered experiment classes that have one."""
+    return {cls.schema_name: cls for cls in registry.classes("experiment") if getattr(cls, "schema_name", "")}

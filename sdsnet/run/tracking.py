@@ -1,33 +1,29 @@
-"""Tracking experiments (``fig3``, ``fig3_clipped``, ``gain_limit``, ``linear_step``, ``robustness``):
-one batched rollout of a set-point protocol over the experiment's cases."""
+"""The set-point tracking protocol every tracking-type experiment shares: its schema
+(``TrackingConfig``, which ``learn``, ``arm_grasp`` and a plugin's experiment extend) and the outputs
+of one recorded tracking rollout (``tracking_outputs``: metrics, the case table, the sweeper's summary,
+TensorBoard curves, the figure). The experiments themselves live in ``sdsnet.experiments``."""
 
 from __future__ import annotations
 
-import logging
 import math
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any
 
 import torch
 from omegaconf import MISSING
 
-import sdsnet
-from sdsnet.models.base import InverseModel
-from sdsnet.run.builders import CaseSpec, Setup, build, simulate
+from sdsnet.run.builders import Setup
 from sdsnet.run.context import RunContext
-from sdsnet.run.experiment import Experiment
 from sdsnet.run.figures import tracking_figure
-from sdsnet.run.metrics import case_metrics, format_table
+from sdsnet.run.metrics import case_metrics
 from sdsnet.sim.rollout import RolloutResult
-
-log = logging.getLogger("sdsnet")
 
 
 @dataclass
 class TrackingConfig:
     """``experiment:`` of a tracking run: the protocol (often composed from ``protocol/``) and the cases."""
 
-    _target_: str = "sdsnet.run.tracking.Tracking"
+    _target_: str = "sdsnet.experiments.tracking.Tracking"
     name: str = MISSING
     q0: list[float] = MISSING  # start state, one value per state
     setpoints: list[list[float]] = MISSING  # one set-point per phase
@@ -111,62 +107,3 @@ def tracking_outputs(ctx: RunContext, setup: Setup, result: RolloutResult, title
         fig = tracking_figure(result, names, plant.state_names, plant.control_names, ideal, title=title)
         ctx.figure(str(ctx.cfg.experiment.name), fig, step=step, tag="figures/tracking")
     return metrics
-
-
-class Tracking(Experiment):
-    """The set-point protocol of ``experiment`` (q0, set-points, phases) over ``experiment.cases``,
-    one episode per case in one batched rollout; the checkpoint holds the model the cases used."""
-
-    schema: ClassVar[type] = TrackingConfig
-    schema_name: ClassVar[str] = "tracking"
-
-    def __init__(self, cfg, network: InverseModel | None = None) -> None:  # noqa: ANN001 - DictConfig
-        super().__init__(cfg, network)
-        self.setup = build(cfg, network=network)
-        self.network = self.setup.network
-
-    def run(self, ctx: RunContext) -> dict:
-        setup = self.setup
-        log.info(
-            "sdsnet %s | %s | plant %s | %s",
-            sdsnet.__version__,
-            ctx.cfg.experiment.name,
-            setup.nominal,
-            setup.perturbation.describe(),
-        )
-        result = simulate(ctx.cfg, setup, generator=ctx.generator())
-        title = f"{ctx.cfg.experiment.name}: {setup.perturbation.describe()}"
-        metrics = tracking_outputs(ctx, setup, result, title)
-        ctx.checkpoint(setup.network, setup.controller.episode_state())
-        log.info("\n%s", format_table(metrics["runs"], setup.plant.state_names))
-        log.info("%.3g env-steps/s", result.env_steps_per_s)
-        return metrics
-
-    def objects(self) -> dict[str, Any]:
-        return {"experiment": self, "setup": self.setup, "network": self.setup.network}
-
-    def benchmark(self, contenders: list, reference=None):  # noqa: ANN001, ANN201 - DictConfig, PreparedBenchmark
-        """Every contender (``sdsnet.run.benchmark.Contender``) on this protocol and model beside its
-        reference on the exact model — its own twin, or the shared ``reference`` controller — in one
-        batched rollout (a ``PreparedBenchmark``: built and validated, nothing runs here)."""
-        from omegaconf import open_dict
-
-        from sdsnet.run.benchmark import PreparedBenchmark, controller_bank, pairs, tracking_row, with_bank
-
-        labels = [c.label for c in contenders]
-        refs = ["reference"] if reference is not None else [f"{label}_exact" for label in labels]
-        if not labels or len(set(labels + refs)) != len(labels) + len(refs):
-            raise ValueError(f"benchmark: contenders {labels} must be one or more distinct names (not {refs})")
-        cfg = self.cfg.copy()
-        with open_dict(cfg):
-            cases = {n: CaseSpec(model="network") for n in labels}
-            cfg.experiment.cases = {**cases, **{n: CaseSpec(model="exact") for n in refs}}
-        setup = build(cfg, network=self.network)
-        bank, by_label = controller_bank(contenders, setup.model, float(cfg.sim.control_dt), setup.plant, reference)
-        layout = pairs(len(labels), reference is not None)
-        name = str(cfg.experiment.name)
-
-        def table(result: RolloutResult) -> list[dict]:
-            return [tracking_row(result, i, r, name, label) for label, (i, r) in zip(labels, layout)]
-
-        return PreparedBenchmark(cfg, with_bank(setup, bank), labels, layout, table, by_label)

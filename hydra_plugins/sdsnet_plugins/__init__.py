@@ -1,0 +1,1 @@
+"""sdsnet's Hydra search-path plugin (``searchpath.py``): the ``conf`` packages of installed sdsnet plugins."""
