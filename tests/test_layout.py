@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import ast
+import functools
 import re
 from collections import defaultdict
 from pathlib import Path
@@ -53,6 +54,7 @@ def _resolve(name: str) -> str | None:
     return name or None
 
 
+@functools.cache
 def _imports(module: str) -> list[tuple[str, str | None, bool, int]]:
     """``(imported module, imported name or None, inside a function, line)`` for each sdsnet import of
     ``module`` and each function-local import of anything."""
@@ -81,6 +83,7 @@ def _imports(module: str) -> list[tuple[str, str | None, bool, int]]:
     return out
 
 
+@functools.cache
 def _edges() -> dict[str, set[str]]:
     graph: dict[str, set[str]] = defaultdict(set)
     for module in MODULES:

@@ -73,12 +73,6 @@ def test_a_plugin_config_composes_like_a_shipped_one():
     assert compose_config(["experiment=tanks_pumps"]).experiment._target_ == "sdsnet_tanks.experiment.PumpSweep"
 
 
-def test_the_listing_command_names_each_plugin(tmp_path):
-    out = _run([sys.executable, "-m", "sdsnet.plugins"], tmp_path).stdout
-    assert "tanks: module sdsnet_tanks from sdsnet-tanks 0.1.0 — loaded" in out
-    assert "config path: pkg://sdsnet_tanks.conf" in out and "network: sdsnet_tanks.network.PolyInverse" in out
-
-
 def test_learn_evaluate_resume_export_and_load_through_the_console_scripts(tmp_path):
     """The user's round trip, every step a console script in a process that imports nothing by hand."""
     learn, again, resumed = tmp_path / "learn", tmp_path / "eval", tmp_path / "resume"
@@ -99,19 +93,23 @@ def test_learn_evaluate_resume_export_and_load_through_the_console_scripts(tmp_p
     assert program.is_file() and (tmp_path / "export" / "metrics.json").is_file()
 
     code = textwrap.dedent(f"""
-        import sys, sdsnet
-        ck = sdsnet.load_checkpoint({str(ckpt)!r})
-        assert "sdsnet_tanks" not in sys.modules or type(ck.network).__module__ == "sdsnet_tanks.network"
+        import sdsnet
+        ck = sdsnet.load_checkpoint({str(ckpt)!r})  # nothing imported by hand: the plugin is loaded by sdsnet
         print(type(ck.network).__name__, type(ck.plant).__name__, ck.network.num_units())
+        from sdsnet.cli import list_plugins
+        list_plugins()  # sdsnet-plugins (the README's command), in the same fresh process
     """)
-    assert _run([sys.executable, "-c", code], tmp_path).stdout.split() == ["PolyInverse", "TwoTanks", "30"]
+    lines = _run([sys.executable, "-c", code], tmp_path).stdout.splitlines()
+    assert lines[0].split() == ["PolyInverse", "TwoTanks", "30"]
+    assert "tanks: module sdsnet_tanks from sdsnet-tanks 0.1.0 — loaded" in lines
+    assert "  config path: pkg://sdsnet_tanks.conf" in lines and "  network: sdsnet_tanks.network.PolyInverse" in lines
 
 
 def test_the_plugins_experiment_runs_and_sds_absorbs_the_pump_wear(tmp_path):
-    out = tmp_path / "pumps"
-    _run(["sdsnet-train", "experiment=tanks_pumps", "experiment.scales=[1.0,0.7]", "output.tensorboard=false",
-          f"hydra.run.dir={out}"], tmp_path)  # fmt: skip
-    sweep = {row["scale"]: row for row in _metrics(out)["sweep"]}
+    cfg = compose_config(["experiment=tanks_pumps", "experiment.scales=[1.0,0.7]", "output.tensorboard=false"])
+    metrics, _ = train(cfg, tmp_path)  # the console script's path is the round trip's, above
+    assert (tmp_path / "tanks_pumps_sweep.png").is_file()
+    sweep = {row["scale"]: row for row in metrics["sweep"]}
     # the exact model of new pumps on pumps at 70 %: SDS's integral action holds the levels (< 0.01 %),
     # the static controller is tens of per cent off (47 % measured); on new pumps both are exact
     assert sweep[0.7]["sds_pct"] < 0.01 and sweep[0.7]["static_pct"] > 20.0
