@@ -19,9 +19,11 @@ from __future__ import annotations
 import logging
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
 import hydra
 import torch
+import yaml
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
@@ -61,6 +63,32 @@ def set_threads(threads: object) -> int:
     return torch.get_num_threads()
 
 
+CONFIG_DIR_FLAGS = ("--config-dir", "-cd", "--config-path", "-cp")
+
+
+def check_user_config_files(argv: list[str]) -> None:
+    """The YAML files under a ``--config-dir`` / ``--config-path`` given on the command line: one that does
+    not parse ends the run before Hydra reads it, in one line ``error: FILE:LINE:COLUMN: problem`` on
+    stderr and exit status 2 (Hydra would end in the YAML scanner's traceback)."""
+    folders = []
+    for i, arg in enumerate(argv):
+        flag, _, value = arg.partition("=")
+        if flag in CONFIG_DIR_FLAGS:
+            folders.append(value if value else (argv[i + 1] if i + 1 < len(argv) else ""))
+    for folder in (Path(f) for f in folders if f):
+        for path in sorted(folder.rglob("*.yaml")) if folder.is_dir() else []:
+            try:
+                yaml.safe_load(path.read_text())
+            except yaml.MarkedYAMLError as exc:
+                mark = exc.problem_mark or exc.context_mark
+                where = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark is not None else str(path)
+                print(f"error: {where}: {exc.problem or exc.context}", file=sys.stderr)
+                sys.exit(2)
+            except yaml.YAMLError as exc:
+                print(f"error: {path}: {' '.join(str(exc).split())}", file=sys.stderr)
+                sys.exit(2)
+
+
 def _entry(config_name: str, fn_name: str) -> Callable[[], None]:
     @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name=config_name)
     def main(cfg: DictConfig) -> float | None:
@@ -84,6 +112,7 @@ def _entry(config_name: str, fn_name: str) -> Callable[[], None]:
 
     def entry() -> None:
         plugins.load()  # before Hydra composes: their classes, schemas and configs
+        check_user_config_files(sys.argv[1:])
         main()
 
     entry.__doc__ = f"``sdsnet-{fn_name}``: Hydra app over ``{config_name}.yaml`` (``sdsnet.run.{fn_name}``)."

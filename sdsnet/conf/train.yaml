@@ -7,8 +7,8 @@ defaults:
   - perturbation: none
   - task: ${plant}  # what experiments need to know about the plant: steps, speed field, Λ, boxes, protocol
   - experiment: learn_bioreactor   # the main job: the PDA map learns online, then Fig. 3 on a γ × 1.13 plant
-  - optional debug: null           # debug=smoke: tiny budgets (experiment.smoke) for tests
-  - optional variant: null         # variant=beta_up|s_down|setpoints_a|setpoints_b: the main job on another plant or protocol
+  - debug: null                    # debug=smoke: tiny budgets (experiment.smoke) for tests
+  - variant: null                  # variant=beta_up|s_down|setpoints_a|setpoints_b: the main job on another plant or protocol
   - hparams_search: null           # hparams_search=fig3_gain|learn_pda: an Optuna search (a multirun)
 
 seed: 0          # every random stream of the run derives from it (an integer >= 0)

@@ -5,6 +5,7 @@ clocks, one control interval as tensors) and the env keywords (``make_batch``); 
 from __future__ import annotations
 
 import math
+import reprlib
 from collections.abc import Mapping
 from importlib import resources
 from typing import Any
@@ -157,11 +158,13 @@ class PlantBatch:
             if name not in self.nominal.params:
                 raise ValueError(f"plant_params.{name}: no such parameter; allowed: {list(self.nominal.params)}")
             values[name] = torch.as_tensor(value, dtype=self.nominal.dtype)
+            self._check_per_env(f"plant_params.{name}", values[name], name, True)
         for name, factor in (scale or {}).items():
             if name not in self.nominal.params:
                 raise ValueError(f"plant_scale.{name}: no such parameter; allowed: {list(self.nominal.params)}")
             nominal = self.nominal.params[name].cpu() if name not in values else values[name]
             f = torch.as_tensor(factor, dtype=self.nominal.dtype)
+            self._check_per_env(f"plant_scale.{name}", f, name, f.dim() != 1)  # a 1-D factor: one per environment
             values[name] = nominal * (f.view(-1, *([1] * nominal.dim())) if f.dim() == 1 else f)
         per_element = {k: v for k, v in values.items() if v.dim() > len(self.nominal.param_shape(k))}
         shared = {k: v for k, v in values.items() if k not in per_element}
@@ -172,6 +175,36 @@ class PlantBatch:
                 raise ValueError(f"per-environment parameters need {self.num_envs} values each, got {sorted(lengths)}")
             plant = plant.stacked([{k: v[i] for k, v in per_element.items()} for i in range(self.num_envs)])
         return plant
+
+    def _check_per_env(self, key: str, value: Tensor, name: str, shared: bool) -> None:
+        """``ValueError`` naming ``key`` when ``value`` is per-environment (more dimensions than one element's
+        value of parameter ``name``, or not ``shared``) but has no ``num_envs`` leading values."""
+        if shared and value.dim() <= len(self.nominal.param_shape(name)):
+            return
+        if value.shape[0] != self.num_envs:
+            shown = value.tolist() if value.numel() <= 10 else f"shape {tuple(value.shape)}"
+            need = f"per-environment parameters need {self.num_envs} values each (num_envs)"
+            raise ValueError(f"{key}: {need}, got {value.shape[0]}: {shown}")
+
+    def action_array(self, action: Any, shape: tuple[int, ...], key: str, rows: str = "") -> np.ndarray:  # noqa: ANN401
+        """``action`` (array-like or tensor) as a float64 array of exactly ``shape``, checked before any work:
+        a one-line ``ValueError`` naming ``key``, the expected shape and the controls otherwise. Non-finite values
+        pass (the step terminates: the divergence rule). ``rows`` prefixes the controls' description."""
+        allowed = f"({rows}controls {', '.join(self.nominal.control_names) or self.nominal.m})"
+        if isinstance(action, Tensor):
+            action = action.detach().cpu().numpy()
+        wanted = f"{key}: expected real numbers of shape {shape} {allowed}, got"
+        try:
+            array = np.asarray(action)
+        except (TypeError, ValueError) as exc:  # ragged nested lists
+            raise ValueError(f"{wanted} {reprlib.repr(action)}") from exc
+        if array.dtype.kind not in "iuf":
+            text = array.dtype.kind in "USO"  # strings, None, dicts, mixed lists: show the value
+            shown = f"{type(action).__name__} {reprlib.repr(action)}" if text else f"dtype {array.dtype}"
+            raise ValueError(f"{wanted} {shown}")
+        if array.shape != shape:
+            raise ValueError(f"{key}: expected shape {shape} {allowed}, got shape {array.shape}")
+        return array.astype(np.float64, copy=False)
 
     @staticmethod
     def _check_options(options: Mapping[str, Any], where: str, allowed: tuple[str, ...]) -> None:

@@ -15,7 +15,9 @@ The task (defaults from the plant's ``conf/task/<plant>.yaml``, the same numbers
 * observation ``[q, q*]`` (``2n`` values: the state, then the set-point it tracks now; ``dtype``,
   float32 by default, ``dtype="float64"`` for the simulation's own numbers);
 * action ``u`` in the actuator box (``plant.u_low/u_high``; an unconstrained control gets the finite
-  bounds ``±action_bound``), clipped into the actuator box before it is applied;
+  bounds ``±action_bound``), clipped into the actuator box before it is applied; ``step`` takes an
+  array of exactly the action space's shape (``(m,)``, the vector env ``(num_envs, m)``) of real numbers, else
+  a ``ValueError`` before any work; a non-finite value is taken and terminates (the divergence rule below);
 * reward ``−mean_i |100 (q_i − q*_i) / scale_i|``: minus the tracking error in % after the step
   (``scale = q*``, or 1 where ``q* = 0``, as in the rollout's metrics), against the set-point of
   that step;
@@ -107,7 +109,8 @@ class PlantEnv(PlantFacts, gym.Env):
         return self._sim.observe()[0], {}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
-        reward, terminated, truncated = self._sim.advance(np.asarray(action).reshape(1, -1))
+        u = self._sim.action_array(action, (self._sim.nominal.m,), "action")  # checked before any work
+        reward, terminated, truncated = self._sim.advance(u.reshape(1, -1))
         return self._sim.observe()[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), {}
 
 
@@ -139,8 +142,10 @@ class PlantVectorEnv(PlantFacts, VectorEnv):
         return self._sim.observe(), {}
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        shape, label = (self.num_envs, self._sim.nominal.m), f"num_envs={self.num_envs} rows of "
+        u = self._sim.action_array(actions, shape, "actions", label)  # checked before any work
         done = self._done.copy()
-        reward, terminated, truncated = self._sim.advance(actions)
+        reward, terminated, truncated = self._sim.advance(u)
         if done.any():  # these environments start a new episode instead (their action is ignored)
             rows = torch.as_tensor(np.flatnonzero(done), device=self._sim.q.device)
             self._sim.draw(rows, None)

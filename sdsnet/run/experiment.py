@@ -146,17 +146,23 @@ TOP_KEYS = {
 }  # fmt: skip
 SIM_KEYS = {"dt", "control_dt", "integrator", "measurement_noise", "compile"}
 OUTPUT_KEYS = {"tensorboard", "figure", "checkpoint"}
+BOOL_KEYS = ("smoke", "output.tensorboard", "output.figure", "output.checkpoint")
 SAFE_NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
 
 
 def check_run_keys(cfg: DictConfig) -> None:
     """The keys outside ``experiment`` (top level, ``sim``, ``output``): a misspelled one — in a YAML
-    file or forced in with ``+`` — is refused before anything runs; ``experiment.name`` names files."""
+    file or forced in with ``+`` — is refused before anything runs, and so is a switch (``BOOL_KEYS``)
+    that is not true or false; ``experiment.name`` names files."""
     nodes = ((cfg, TOP_KEYS, ""), (cfg.sim, SIM_KEYS, "sim."), (cfg.output, OUTPUT_KEYS, "output."))
     for node, allowed, where in nodes:
         unknown = sorted(set(node) - allowed)
         if unknown:
             raise ValueError(f"{where}{unknown[0]}: unknown key; allowed: {sorted(allowed)}")
+    for key in BOOL_KEYS:  # bool("maybe") is True: a non-bool would silently switch the output on
+        value = OmegaConf.select(cfg, key, default=None)
+        if value is not None and not isinstance(value, bool):
+            raise ValueError(f"{key}={value!r}: expected true or false")
     check_compile(cfg.sim.get("compile", "auto"))
     name = str(cfg.experiment.name)
     if not SAFE_NAME.match(name) or ".." in name:
