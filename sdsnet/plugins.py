@@ -82,18 +82,19 @@ class Plugin:
         """Config group -> the option names this plugin's ``conf`` package adds."""
         if self.conf is None:
             return {}
-        root = files(self.conf.removeprefix("pkg://"))
-        out: dict[str, list[str]] = {}
-        for group in CONFIG_GROUPS:
-            folder = root.joinpath(group)
-            if folder.is_dir():
-                names = sorted(p.name[: -len(".yaml")] for p in folder.iterdir() if p.name.endswith(".yaml"))
-                if names:
-                    out[group] = names
-        return out
+        module = self.conf.removeprefix("pkg://")
+        return {group: names for group in CONFIG_GROUPS if (names := yaml_options(module, group))}
 
 
 _plugins: list[Plugin] | None = None
+
+
+def yaml_options(module: str, group: str) -> list[str]:
+    """The option names of config group ``group`` in the config package ``module`` (its ``<group>/*.yaml``)."""
+    folder = files(module).joinpath(group)
+    if not folder.is_dir():
+        return []
+    return sorted(p.name[: -len(".yaml")] for p in folder.iterdir() if p.name.endswith(".yaml"))
 
 
 def _one_line(exc: BaseException) -> str:

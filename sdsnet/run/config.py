@@ -41,24 +41,17 @@ def _providers() -> list[str]:
     return [CONFIG_MODULE, *(p.conf.removeprefix("pkg://") for p in plugins.load() if p.conf is not None)]
 
 
-def _options(module: str, group: str) -> list[str]:
-    folder = resources.files(module).joinpath(group)
-    if not folder.is_dir():
-        return []
-    return sorted(p.name[: -len(".yaml")] for p in folder.iterdir() if p.name.endswith(".yaml"))
-
-
 def group_options(group: str) -> list[str]:
     """The options of config group ``group``: sdsnet's (``sdsnet/conf/<group>/*.yaml``), then those the
     installed plugins add (an option sdsnet ships is sdsnet's), in name order."""
-    return sorted({name for module in _providers() for name in _options(module, group)})
+    return sorted({name for module in _providers() for name in plugins.yaml_options(module, group)})
 
 
 def group_config(group: str, name: str) -> DictConfig:
     """``<group>/<name>.yaml`` as a config node (sdsnet's, else the first plugin's that has it, as Hydra
     would choose it); ``ValueError`` naming the options otherwise."""
     for module in _providers():
-        if name in _options(module, group):
+        if name in plugins.yaml_options(module, group):
             node = OmegaConf.create(resources.files(module).joinpath(group, f"{name}.yaml").read_text())
             assert isinstance(node, DictConfig)
             return node
