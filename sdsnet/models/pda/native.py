@@ -20,9 +20,8 @@ another as torch adds them), so every number is bit for bit the torch path's:
   ``index_add_`` adds them).
 
 The C source below is compiled once with the system's C compiler (``$CC`` or ``cc``, ~0.2 s) into a
-cache folder (``$SDSNET_CACHE_DIR``, else ``$XDG_CACHE_HOME/sdsnet`` or ``~/.cache/sdsnet``) and loaded
-with ``ctypes``. Without a compiler, or where the ``*available`` checks say no (not the CPU, not
-float64, ``n > 4``, autograd, under ``torch.compile``), the callers run their torch code;
+cache folder and loaded with ``ctypes`` (``sdsnet.models.native_build``). Without a compiler, or where
+the ``*available`` checks say no (not the CPU, not float64, ``n > 4``, autograd, under ``torch.compile``), the callers run their torch code;
 ``ENABLED = False`` (or ``SDSNET_NATIVE=0``) forces that everywhere. ``tests/test_pda.py`` checks each
 kernel against its torch path.
 """
@@ -31,54 +30,23 @@ from __future__ import annotations
 
 import ctypes
 import functools
-import hashlib
 import os
-import platform
-import shutil
-import subprocess
-import sys
-import tempfile
-from pathlib import Path
 
 import torch
 from torch import Tensor
 
+from sdsnet.models import native_build
 from sdsnet.models.pda.native_source import SOURCE
 
 ENABLED = os.environ.get("SDSNET_NATIVE", "1") != "0"
 MAX_DIM = 4  # torch sums a last dimension of up to 4 one coordinate after another (see base.squared_distances)
 
 
-def _cache_dir() -> Path:
-    if os.environ.get("SDSNET_CACHE_DIR"):
-        return Path(os.environ["SDSNET_CACHE_DIR"])
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "sdsnet"
-
-
 @functools.cache
 def library() -> ctypes.CDLL | None:
     """The compiled kernel (built on first use, then taken from the cache), or ``None`` if it cannot be had."""
-    compiler = os.environ.get("CC") or "cc"
-    if sys.platform == "win32" or shutil.which(compiler) is None:
-        return None
-    flags = ["-O2", "-shared", "-fPIC", "-ffp-contract=off", "-fno-fast-math"]
-    machine = f"{sys.platform}-{platform.machine()}"  # a cache folder may be shared between machines
-    tag = hashlib.sha256(("\0".join([SOURCE, compiler, machine, *flags])).encode()).hexdigest()[:16]
-    for folder in (_cache_dir(), Path(tempfile.gettempdir()) / "sdsnet"):
-        path = folder / f"pda_neural_gas_{tag}.so"
-        try:
-            if not path.exists():
-                folder.mkdir(parents=True, exist_ok=True)
-                with tempfile.TemporaryDirectory(dir=folder) as work:
-                    src, out = Path(work) / "kernel.c", Path(work) / "kernel.so"
-                    src.write_text(SOURCE)
-                    command = [compiler, *flags, "-o", str(out), str(src)]
-                    subprocess.run(command, check=True, capture_output=True, timeout=120)
-                    os.replace(out, path)  # atomic: a concurrent process sees all of it or nothing
-            lib = ctypes.CDLL(str(path))
-        except (OSError, subprocess.SubprocessError):
-            continue
+    lib = native_build.build(SOURCE, "pda_neural_gas")
+    if lib is not None:
         fn = lib.sdsnet_neural_gas
         fn.restype = None
         fn.argtypes = [ctypes.c_void_p] * 3 + [ctypes.c_int64] * 3 + [ctypes.c_void_p] * 9
@@ -97,8 +65,7 @@ def library() -> ctypes.CDLL | None:
         fn = lib.sdsnet_connect_winners
         fn.restype = ctypes.c_int64
         fn.argtypes = [ctypes.c_void_p] * 6 + [ctypes.c_int64] * 2 + [ctypes.c_void_p] * 6
-        return lib
-    return None
+    return lib
 
 
 def available(w: Tensor, x: Tensor) -> bool:
