@@ -21,9 +21,9 @@ another as torch adds them), so every number is bit for bit the torch path's:
 
 The C source below is compiled once with the system's C compiler (``$CC`` or ``cc``, ~0.2 s) into a
 cache folder and loaded with ``ctypes`` (``sdsnet.models.native_build``). Without a compiler, or where
-the ``*available`` checks say no (not the CPU, not float64, ``n > 4``, autograd, under ``torch.compile``), the callers run their torch code;
-``ENABLED = False`` (or ``SDSNET_NATIVE=0``) forces that everywhere. ``tests/test_pda.py`` checks each
-kernel against its torch path.
+the ``*available`` checks say no (not the CPU, not float64, ``n > 4``, autograd, under ``torch.compile``),
+the callers run their torch code; ``ENABLED = False`` (or ``SDSNET_NATIVE=0``) forces that everywhere.
+``tests/test_pda.py`` checks each kernel against its torch path.
 """
 
 from __future__ import annotations
