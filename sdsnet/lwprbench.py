@@ -2,7 +2,7 @@
 same training pairs learnt by the reference one pair at a time and by ``LWPRInverse`` at several batch sizes, in
 one run on this machine, with the accuracy (nMSE on held-out points) and the pairs learnt per second.
 
-    python -m sdsnet.lwprbench PATH [--problems cross arm7] [--batch 1 64 1024] [--seconds 120] [--out FILE]
+    python -m sdsnet.lwprbench PATH [--problems cross arm7] [--batch 1 64 1024] [--settings ...] [--seconds 120]
     python scripts/bench.py --lwpr-reference PATH ...        (the rows go to bench.json's "lwpr_reference")
 
 PATH is a checkout of the reference (``git clone https://github.com/ipab-slmc/lwpr``): its ``src/`` and
@@ -39,6 +39,7 @@ import argparse
 import ctypes
 import json
 import math
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -55,8 +56,9 @@ from sdsnet.run.config import compose_config
 SOURCES = ("lwpr.c", "lwpr_aux.c", "lwpr_math.c", "lwpr_mem.c")
 GET = "git clone https://github.com/ipab-slmc/lwpr"
 PROBLEMS = ("cross", "arm7")
-SETTINGS = ("mapped", "running", "defaults")  # sdsnet's rows per batch (module docstring)
+SETTINGS = ("sequential", "mapped", "running", "defaults")  # sdsnet's rows per batch (module docstring)
 N_TRAIN = 20_000
+REPEAT_SECONDS = 20.0  # measure's repeats (its docstring)
 
 # sdsnet's driver of the reference: the update loop and the predictions in C, so that no call overhead is timed
 DRIVER = r"""
@@ -192,9 +194,10 @@ def run_reference(ref: ctypes.CDLL, p: dict) -> dict:
     return {"nmse": nmse(yt, p["yt"]), "units": int(fields), "pairs_per_s": x.shape[0] / seconds.value}
 
 
-def sdsnet_kwargs(p: dict, mapped: bool, running: bool = False) -> dict:
-    """``LWPRInverse`` hyper-parameters for problem ``p``: the reference's mapped to the normalised input
-    (``mapped``), or only its D and w_gen (sdsnet's defaults for the rest).
+def sdsnet_kwargs(p: dict, kind: str) -> dict:
+    """``LWPRInverse`` hyper-parameters for problem ``p`` and setting ``kind`` (``SETTINGS``): the reference's
+    mapped to the normalised input, with the sequential algorithm (``sequential``), the batch step (``mapped``)
+    or its running metric rule (``running``); or only its D and w_gen (``defaults``: sdsnet's own for the rest).
 
     The reference scales each input by ``1/norm_in``, sdsnet's by ``1/range`` (the region, ``2·qdot_scale``):
     sdsnet's input is ``ρ`` times the reference's (``p["rho"]``, ½ in both problems), so a metric D becomes
@@ -202,23 +205,32 @@ def sdsnet_kwargs(p: dict, mapped: bool, running: bool = False) -> dict:
     ρ⁴ · penalty."""
     s, rho = p["settings"], float(p["rho"])
     kwargs = {"init_D": s["init_D"] / rho**2, "w_gen": s["w_gen"]}
-    if mapped:
+    if kind != "defaults":
         kwargs.update(REFERENCE_DEFAULTS, init_alpha=s["init_alpha"] / rho**2,
                       penalty=REFERENCE_DEFAULTS["penalty"] * rho**4)  # fmt: skip
-    if running:
+    if kind == "running":
         kwargs["metric_rule"] = "running"
+    if kind == "sequential":
+        kwargs["update"] = "sequential"
     return kwargs
 
 
-def run_sdsnet(p: dict, batch: int, mapped: bool, seconds: float | None = None, running: bool = False) -> dict:
-    """``LWPRInverse(input="generic")`` on problem ``p`` in batches of ``batch``; with ``seconds``, it stops
-    learning after that wall time (pairs/s measured, no nMSE: the model saw part of the pairs)."""
+def run_sdsnet(p: dict, batch: int, kind: str, seconds: float | None = None) -> dict:
+    """``LWPRInverse(input="generic")`` with setting ``kind`` on problem ``p`` in batches of ``batch``; with
+    ``seconds``, it stops learning after that wall time (pairs/s measured, no nMSE: the model saw part of the
+    pairs). A first learn call on a model of its own, not timed, builds the native kernel where there is one
+    (as the reference is compiled before it is timed)."""
     n = len(p["low"])
-    net = LWPRInverse(n, p["y"].shape[1], p["low"], p["high"], input="generic", qdot_scale=p["qdot_scale"],
-                      max_units=2000, **sdsnet_kwargs(p, mapped, running)).double()  # fmt: skip
+
+    def network() -> LWPRInverse:
+        return LWPRInverse(n, p["y"].shape[1], p["low"], p["high"], input="generic", qdot_scale=p["qdot_scale"],
+                           max_units=2000, **sdsnet_kwargs(p, kind)).double()  # fmt: skip
+
     x, y = torch.from_numpy(p["x"]), torch.from_numpy(p["y"])
     learnt, spent = 0, 0.0
     with torch.no_grad():
+        network().learn(x[:1, :n], x[:1, n:], y[:1])
+        net = network()
         for i in range(0, x.shape[0], batch):
             t0 = time.perf_counter()
             net.learn(x[i : i + batch, :n], x[i : i + batch, n:], y[i : i + batch])
@@ -234,24 +246,33 @@ def run_sdsnet(p: dict, batch: int, mapped: bool, seconds: float | None = None, 
 
 
 def measure(
-    path: Path | str, problems: list[str], batches: list[int], seed: int = 0, seconds: float = 120.0, say=print
-) -> list[dict]:  # noqa: ANN001 - a print-like callable
-    """Every row: ``{"problem", "impl", "batch", "nmse", "units", "pairs_per_s"}`` (and ``"pairs"`` learnt);
-    ``say`` gets one line per measurement, before it starts and when it is done."""
+    path: Path | str,
+    problems: list[str],
+    batches: list[int],
+    seed: int = 0,
+    seconds: float = 120.0,
+    say=print,  # noqa: ANN001 - a print-like callable
+    settings: tuple[str, ...] = SETTINGS,
+    repeat: int = 5,
+) -> list[dict]:
+    """Every row: ``{"problem", "impl", "batch", "nmse", "units", "pairs_per_s"}`` (and ``"pairs"`` learnt,
+    ``"runs"``); ``say`` gets one line per measurement, before it starts and when it is done. A measurement is
+    run again, afresh, up to ``repeat`` times while it has taken under ``REPEAT_SECONDS`` in all (the cross
+    function's runs take 0.05–0.2 s each, and one such run's rate varies by up to 2× on a shared machine):
+    ``pairs_per_s`` is the median of the runs, the accuracy that of the first (every run learns the same)."""
     ref = build_reference(path)
     rows = []
     plan = [(name, impl, b) for name in problems for impl, b in
-            [("reference", 1)] + [(f"sdsnet {k}", b) for b in batches for k in SETTINGS]]  # fmt: skip
+            [("reference", 1)] + [(f"sdsnet {k}", b) for b in batches for k in settings]]  # fmt: skip
     cache: dict[str, dict] = {}
     for k, (name, impl, b) in enumerate(plan):
         say(f"[lwpr {k + 1}/{len(plan)}] {name}: {impl}, batch {b} ...")
         p = cache.setdefault(name, problem_cross(seed) if name == "cross" else problem_arm7(seed))
         t0 = time.perf_counter()
-        if impl == "reference":
-            r = run_reference(ref, p)
-        else:
-            kind = impl.split()[-1]
-            r = run_sdsnet(p, b, kind != "defaults", seconds, running=kind == "running")
+        runs = []
+        while not runs or (len(runs) < repeat and time.perf_counter() - t0 < REPEAT_SECONDS):
+            runs.append(run_reference(ref, p) if impl == "reference" else run_sdsnet(p, b, impl.split()[-1], seconds))
+        r = {**runs[0], "pairs_per_s": statistics.median(run["pairs_per_s"] for run in runs), "runs": len(runs)}
         rows.append({"problem": name, "impl": impl, "batch": b, **r})
         nm = "—" if r["nmse"] is None else f"{r['nmse']:.4f}"
         say(f"[lwpr {k + 1}/{len(plan)}] {name}: {impl}, batch {b}: nMSE {nm}, {r['units']} fields, "
@@ -266,13 +287,16 @@ def main() -> None:
     parser.add_argument("--batch", nargs="+", type=int, default=[1, 64, 1024], help="sdsnet's batch sizes")
     parser.add_argument("--seconds", type=float, default=120.0,
                         help="batch 1 learns for at most this long (no nMSE if it stops early)")  # fmt: skip
+    parser.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=SETTINGS, help="sdsnet's rows")
+    parser.add_argument("--repeat", type=int, default=5, help="runs of a measurement under 20 s (median pairs/s)")
     parser.add_argument("--out", default="lwpr_reference.json")
     args = parser.parse_args()
-    if min(args.batch) < 1 or not args.seconds > 0:
-        parser.error("every --batch must be >= 1 and --batch1-seconds > 0")
+    if min(args.batch) < 1 or not args.seconds > 0 or args.repeat < 1:
+        parser.error("every --batch must be >= 1, --seconds > 0 and --repeat >= 1")
     torch.set_num_threads(1)  # the reference runs on one thread
     try:
-        rows = measure(args.path, args.problems, args.batch, seconds=args.seconds)
+        rows = measure(args.path, args.problems, args.batch, seconds=args.seconds, settings=tuple(args.settings),
+                       repeat=args.repeat)  # fmt: skip
     except ValueError as exc:
         parser.exit(2, f"error: {exc}\n")
     assert all(math.isfinite(r["pairs_per_s"]) for r in rows)

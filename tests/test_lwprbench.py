@@ -100,15 +100,17 @@ def test_the_cross_problem_is_the_papers():
 def test_the_reference_hyper_parameters_map_to_the_normalised_input():
     """Inputs halved (ρ = ½): D = 50 → 200, α = 250 → 1000, penalty 1e-6 → 6.25e-8; only D and w_gen otherwise."""
     p = lwprbench.problem_cross(0)
-    mapped = lwprbench.sdsnet_kwargs(p, mapped=True)
+    mapped = lwprbench.sdsnet_kwargs(p, "mapped")
     assert mapped["init_D"] == 200.0 and mapped["init_alpha"] == 1000.0 and mapped["w_gen"] == 0.2
     assert mapped["penalty"] == pytest.approx(6.25e-8) and mapped["init_lambda"] == 0.999
-    assert lwprbench.sdsnet_kwargs(p, mapped=False) == {"init_D": 200.0, "w_gen": 0.2}
+    assert lwprbench.sdsnet_kwargs(p, "defaults") == {"init_D": 200.0, "w_gen": 0.2}
+    assert lwprbench.sdsnet_kwargs(p, "sequential") == {**mapped, "update": "sequential"}
+    assert lwprbench.sdsnet_kwargs(p, "running") == {**mapped, "metric_rule": "running"}
 
 
 def test_sdsnet_learns_the_cross_function_in_batches():
     """Batch 1024 over the 20,000 pairs (a few seconds): well below the mean predictor's nMSE of about 1."""
-    row = lwprbench.run_sdsnet(lwprbench.problem_cross(0), 1024, mapped=False)
+    row = lwprbench.run_sdsnet(lwprbench.problem_cross(0), 1024, "defaults")
     assert row["pairs"] == 20_000 and 0 < row["nmse"] < 0.2 and row["units"] > 10 and row["pairs_per_s"] > 0
 
 

@@ -82,6 +82,8 @@ VARIANTS: dict[str, tuple[type[LearnedInverse], dict]] = {
         LWPRInverse,
         {"max_units": 12, "diag_only": False, "local": "linear", "w_prune": 0.5, "init_alpha": 1.0},
     ),
+    # the reference algorithm one pair at a time (in C on the CPU), with a full metric and pruning
+    "lwpr_sequential": (LWPRInverse, {"update": "sequential", "max_units": 40, "diag_only": False, "w_prune": 0.6}),
 }
 
 # (name, input) -> (learn calls of batch 256, relative RMS error the trained net must stay below).

@@ -2,22 +2,22 @@
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import Tensor
 
 from sdsnet.models.base import LearnedInverse
 from sdsnet.models.base import check_hyper as _check
 from sdsnet.models.lwpr_pls import TINY, PLSUpdates, deflate, project
+from sdsnet.models.lwpr_sequential import SEQUENTIAL, SequentialUpdates
 from sdsnet.models.lwpr_settings import check_settings
 from sdsnet.models.workspace import Workspace
 
 LOCAL_KINDS = ("bilinear", "linear")  # affine input: P_k(q) linear in q per field, or constant
 METRIC_RULES = ("batch", "running")  # step 4's J: the batch's weighted mean error, or the field's running one
+UPDATES = ("batch", "sequential")  # a learn call's pairs as one batch step, or one step each (lwpr_sequential)
 
 
-class LWPRInverse(PLSUpdates, LearnedInverse):
+class LWPRInverse(SequentialUpdates, PLSUpdates, LearnedInverse):
     """LWPR: Gaussian receptive fields, each with an incremental PLS regression (SPEC §4.6).
 
     Field k has a centre ``c_k`` and a metric ``D_k = M_kᵀ M_k`` over the weighting input ``x``;
@@ -33,13 +33,13 @@ class LWPRInverse(PLSUpdates, LearnedInverse):
     ``v = q̇/qdot_scale`` (``local="bilinear"``, 2n + n² dims) or ``[x, v]`` (``"linear"``, 2n dims),
     so every local model is affine in q̇ — ``u_k = P_k(q) q̇ + s_k(q)`` with ``s_k`` linear and
     ``P_k`` linear (bilinear) or constant (linear) in q — and so is the blend
-    ``u = Σ_k w̄_k(q) u_k``: the structural prior with one kind of regressor (the bilinear terms
-    matter on the bioreactor, whose P(q) = A(q)⁻¹ ∝ 1/c1: relative error 0.036 → 0.020 with ~50 fields).
-    ``input="generic"``: fields and regression both over
-    ``x = x_r = features_input(q, q̇)`` (2n dims). x (and x_r's q-part) is clamped to [0, 1] when
-    predicting; q̇ of the affine input is not (the output stays linear in q̇).
+    ``u = Σ_k w̄_k(q) u_k`` (the bilinear terms matter on the bioreactor, whose P(q) = A(q)⁻¹ ∝ 1/c1: relative
+    error 0.036 → 0.020 with ~50 fields). ``input="generic"``: fields and regression both over
+    ``x = x_r = features_input(q, q̇)`` (2n dims). x (and x_r's q-part) is clamped to [0, 1] when predicting.
 
-    One ``learn`` call processes its batch (the pairs inside the region, indexed out) as follows:
+    ``update="sequential"`` learns each pair in turn by the reference algorithm (``lwpr_sequential``, in C on the
+    CPU). With ``update="batch"`` (the default), one ``learn`` call processes its batch (the pairs inside the
+    region, indexed out) as follows:
 
     1. **Creation** (greedy, in batch order): while a pair has ``max_k w_k < w_gen``, a field is created at the first
        such pair (``c = x``, ``x̄ = x_r``, ``β0 = y``; ``D`` copied from the field weighing it most, ``init_D·I`` if
@@ -49,8 +49,7 @@ class LWPRInverse(PLSUpdates, LearnedInverse):
     2. **Statistics**: the batch is one step of the recursions of SPEC §4.6 with the per-pair sums replaced by sums over
        the batch (weights below ``w_cutoff`` count 0); a field's forgetting ``λ_k`` multiplies its statistics once per
        call in which it has a weight, and anneals then as ``λ ← tau_lambda·λ + (1 − tau_lambda)·final_lambda`` from
-       ``init_lambda``. A batch of one pair is exactly the sequential algorithm; a larger batch is its mini-batch form
-       (the projection directions u_r are updated with the batch's residuals before its s_r are taken).
+       ``init_lambda`` (the projection directions u_r are updated with the batch's residuals before its s_r are taken).
     3. **Projections**: the cross-validation residuals ``e_cv,r`` (with r = 0 … max_proj projections, from the
        statistics before the step) are accumulated per field and output since its last projection was added; a
        projection is added when ``mse_R < add_threshold · mse_{R−1}`` (the last one still reduced the error) with at
@@ -59,10 +58,9 @@ class LWPRInverse(PLSUpdates, LearnedInverse):
        ``J = Σ w e_cv²/W + (penalty/dim x) Σ D_ij²`` (e_cv summed over the outputs, with each field's projections). The
        gradient is the stochastic approximation that keeps how the weights enter J and treats ``e_cv`` (the error of the
        statistics before the pair: a leave-this-pair-out error) as given,
-       ``∂J/∂M = −Σ_b w_b (e_b² − J)(M d_b) d_bᵀ / W + 4 (penalty/dim x) M D``, i.e. the paper's PRESS gradient without
-       its leverage terms (no meta-learning of α). A step changes an entry by at most 10 % of M's mean diagonal.
-       ``diag_only=True`` (the default) adapts a diagonal M only — one width per input dimension, enough for a 2-D or
-       4-D weighting input and robust with few pairs per field; ``False`` an upper-triangular M.
+       ``∂J/∂M = −Σ_b w_b (e_b² − J)(M d_b) d_bᵀ / W + 4 (penalty/dim x) M D`` (the PRESS gradient without its
+       leverage terms). A step changes an entry by at most 10 % of M's mean diagonal. ``diag_only=True`` (the
+       default) adapts a diagonal M only, ``False`` an upper-triangular M.
     5. **Pruning**: if a pair has two fields with ``w > w_prune``, the narrower one (larger ``tr D``) of the pair with
        the largest second weight is removed (at most one per call).
 
@@ -88,6 +86,7 @@ class LWPRInverse(PLSUpdates, LearnedInverse):
         metric_rule: Step 4's error J: ``"batch"`` (the batch's weighted mean; a batch of one pair leaves only the
             penalty) or ``"running"`` (the field's running E/W, the reference library's safeguards;
             ``PLSUpdates._update_metric_running``).
+        update: ``"batch"`` (steps 1–5, a learn call's pairs as one step) or ``"sequential"`` (``lwpr_sequential``).
     """
 
     grows = True  # receptive fields are added: under sim.compile its act and update stay eager
@@ -120,12 +119,16 @@ class LWPRInverse(PLSUpdates, LearnedInverse):
         init_alpha: float = 0.1,
         penalty: float = 1e-6,
         metric_rule: str = "batch",
+        update: str = "batch",
     ) -> None:
         super().__init__(n, m, region_low, region_high, input=input, seed=seed, qdot_scale=qdot_scale)
         self.dim = self.n if self.input == "affine" else 2 * self.n  # weighting input x
         _check(local in LOCAL_KINDS, "local", local, f"one of {list(LOCAL_KINDS)}")
         _check(metric_rule in METRIC_RULES, "metric_rule", metric_rule, f"one of {list(METRIC_RULES)}")
-        self.local, self.metric_rule = local, metric_rule
+        _check(update in UPDATES, "update", update, f"one of {list(UPDATES)}")
+        rule_ok = update == "batch" or metric_rule == "batch"
+        _check(rule_ok, "metric_rule", metric_rule, "'batch' with update=sequential (it has its own)")
+        self.local, self.metric_rule, self.update_kind = local, metric_rule, update
         # regression input x_r: [x, q̇/qdot_scale] (+ (x − c) ⊗ q̇/qdot_scale) for affine, x for generic
         self.dim_r = 2 * self.n + (self.n**2 if self.input == "affine" and local == "bilinear" else 0)
         max_proj = check_settings(
@@ -157,6 +160,8 @@ class LWPRInverse(PLSUpdates, LearnedInverse):
         self.register_buffer("full", torch.zeros((), dtype=torch.long))  # pairs refused a field (all in use)
         if metric_rule == "running":  # step 4's running statistics and per-entry step sizes (lwpr_pls)
             self._register_running(K, d)
+        if update == "sequential":  # its per-projection statistics (lwpr_sequential)
+            self._register_sequential(K, d)
         mask = torch.eye(d, dtype=torch.bool) if diag_only else torch.ones(d, d, dtype=torch.bool).triu()
         self.register_buffer("_metric_mask", mask, persistent=False)
         self._count = 0  # fields in use, slots [0, count): active.sum(), kept on the host
@@ -216,7 +221,7 @@ class LWPRInverse(PLSUpdates, LearnedInverse):
         # every projection's direction u_r/‖u_r‖, coefficient β_r (0 where not in use) and loading SZ_r/SS_r
         u, ss = self.u_proj[:c], self.ss[:c]  # (K, m, R, dr), (K, m, R)
         direction = u / u.norm(dim=-1, keepdim=True).clamp(min=TINY)
-        on = torch.arange(self.max_proj, device=u.device) < self.n_proj[:c, :, None]  # (K, m, R)
+        on = torch.arange(self.max_proj, device=u.device) < self._proj_used(c)[:, :, None]  # (K, m, R)
         beta = torch.where(on, self.sr[:c] / ss, torch.zeros_like(ss))
         loading = self.sz[:c] / ss[..., None]
         for r in range(self.max_proj):
@@ -232,9 +237,12 @@ class LWPRInverse(PLSUpdates, LearnedInverse):
         return (every, y) if last else every
 
     def forward(self, q: Tensor, qdot: Tensor) -> Tensor:
-        x, v = self._inputs(q, qdot)
+        return self._predict(*self._inputs(q, qdot)).to(q.dtype)
+
+    def _predict(self, x: Tensor, v: Tensor) -> Tensor:
+        """``forward`` from the inputs ``_inputs`` gives: ``(B, m)``."""
         if self._count == 0:  # no field yet: nothing learnt
-            return torch.zeros(q.shape[0], self.m, dtype=q.dtype, device=q.device)
+            return torch.zeros(x.shape[0], self.m, dtype=x.dtype, device=x.device)
         weight = self._normalised_weights(x)
         return self._blend(weight, self._local(self._regressors(x, v, self.centres[: self._count])))
 
@@ -262,12 +270,13 @@ class LWPRInverse(PLSUpdates, LearnedInverse):
         c = self._count
         cacheable = x.device.type == "cpu" and not torch.compiler.is_compiling()
         cacheable = cacheable and not (torch.is_grad_enabled() and x.requires_grad)
-        key = (self.centres[:c], self.metric[:c])
+        key = (self.centres[:c], self.metric[:c], *((self.seq_n[:c, 0, 0],) if self.update_kind == "sequential" else ()))
         cache = self._weight_cache if cacheable else None
         if cache is not None and cache[0].shape == x.shape and cache[1][0].shape[0] == c and torch.equal(cache[0], x):
             if all(torch.equal(a, b) for a, b in zip(cache[1], key)):
                 return cache[2]
-        weight = torch.softmax(self._log_weights(x), dim=-1)
+        log_w = self._log_weights(x)
+        weight = torch.softmax(self._sequential_log_weights(log_w) if self.update_kind == "sequential" else log_w, dim=-1)
         if cacheable:
             self._weight_cache = (x.detach().clone(), tuple(t.clone() for t in key), weight)
         return weight
@@ -279,12 +288,16 @@ class LWPRInverse(PLSUpdates, LearnedInverse):
         Args:
             q, qdot, u, mask: As for ``LearnedInverse.learn``.
         """
+        if self.update_kind == "sequential":
+            return self._learn_sequential(q, qdot, u, mask)
         x = self.normalise_q(q) if self.input == "affine" else self.features_input(q, qdot)
         return self.learn_in_region(x, q, qdot, u, mask, self._step)
 
     def _fields(self) -> tuple[Tensor, ...]:
         """The per-field buffers (dim 0 = field)."""
         running = (self.sum_e_cv2, self.sum_e2, self.alpha) if self.metric_rule == "running" else ()
+        if self.update_kind == "sequential":
+            running = tuple(getattr(self, name) for name in SEQUENTIAL)
         return (
             self.active, self.centres, self.metric, self.lam, self.sum_w, self.mean_x, self.beta0, self.u_proj,
             self.ss, self.sr, self.sz, self.n_proj, self.sse_cv, self.sw_cv, *running,
@@ -338,36 +351,6 @@ class LWPRInverse(PLSUpdates, LearnedInverse):
 
     def _sync_count(self) -> None:
         self._count = int(self.active.sum())
-
-    def _create(self, x: Tensor, v: Tensor, y: Tensor) -> None:
-        """Step 1: fields at the pairs no field weighs by ``w_gen`` or more, greedily in batch order."""
-        K = self.active.shape[0]
-        weight = torch.zeros(x.shape[0], K, dtype=x.dtype, device=x.device)
-        weight[:, : self._count] = self._log_weights(x).exp()
-        need = weight.amax(-1) < self.w_gen
-        init = torch.diag(torch.full((self.dim,), math.sqrt(self.init_D), dtype=x.dtype, device=x.device))
-        while bool(need.any()):
-            b = int(need.nonzero()[0])
-            k = self._count
-            if k == K:  # every slot in use
-                self.full += need.sum()
-                return
-            donor = int(weight[b].argmax())
-            self.metric[k] = self.metric[donor] if bool(weight[b, donor] > 0) else init
-            self.centres[k] = x[b]
-            self.mean_x[k] = self._regressors(x[b : b + 1], v[b : b + 1], x[b : b + 1])[0, 0]
-            self.beta0[k] = y[b]
-            self.lam[k] = self.init_lambda
-            self.n_proj[k] = self.init_proj
-            self.ss[k] = self.init_S2
-            for t in (self.sum_w, self.u_proj, self.sr, self.sz, self.sse_cv, self.sw_cv):
-                t[k] = 0.0
-            if self.metric_rule == "running":
-                self._init_running(k, donor if bool(weight[b, donor] > 0) else None)
-            self.active[k] = True
-            self._count = k + 1
-            weight[:, k] = self._log_weights(x)[:, k].exp()
-            need = need & (weight[:, k] < self.w_gen)
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)

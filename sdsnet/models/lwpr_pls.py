@@ -1,7 +1,7 @@
-"""LWPR's learning steps 2–5 (SPEC §4.6) as a mixin of ``LWPRInverse``: the incremental PLS regression of
-every field (``_update_regression``), adding projections (``_update_projections``) and the metric's
-gradient step (``_update_metric``), with the batched products they are built of (the operations
-``einsum`` runs, written into working memory).
+"""LWPR's batch learning steps 1–5 (SPEC §4.6) as a mixin of ``LWPRInverse``: creating fields (``_create``),
+the incremental PLS regression of every field (``_update_regression``), adding projections
+(``_update_projections``), the metric's gradient step (``_update_metric``) and pruning (``_prune``), with the
+batched products they are built of (the operations ``einsum`` runs, written into working memory).
 
 The buffers of ``LWPRInverse`` (the five steps of one ``learn`` call are listed in its docstring): all
 state is in preallocated buffers of ``max_units`` fields with an ``active`` mask; the fields in use are
@@ -14,6 +14,8 @@ more per created field — and step 5's test).
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
@@ -23,7 +25,7 @@ MAX_METRIC_STEP = 0.1  # one learn call changes an entry of M_k by at most this 
 
 
 class PLSUpdates:
-    """Steps 2–5 of ``LWPRInverse._step`` on its buffers (the fields in use are ``[0, self._count)``)."""
+    """Steps 1–5 of ``LWPRInverse._step`` on its buffers (the fields in use are ``[0, self._count)``)."""
 
     def _register_running(self, count: int, dim: int) -> None:
         """The buffers of ``metric_rule="running"``: E_k = Σ λ-weighted w e_cv², Σ λ-weighted w e² after the
@@ -36,6 +38,36 @@ class PLSUpdates:
         """A new field k's running sums (0) and step sizes (the donor's, as the reference copies them)."""
         self.sum_e_cv2[k] = self.sum_e2[k] = 0.0
         self.alpha[k] = self.alpha[donor] if donor is not None else self.init_alpha
+
+    def _create(self, x: Tensor, v: Tensor, y: Tensor) -> None:
+        """Step 1: fields at the pairs no field weighs by ``w_gen`` or more, greedily in batch order."""
+        K = self.active.shape[0]
+        weight = torch.zeros(x.shape[0], K, dtype=x.dtype, device=x.device)
+        weight[:, : self._count] = self._log_weights(x).exp()
+        need = weight.amax(-1) < self.w_gen
+        init = torch.diag(torch.full((self.dim,), math.sqrt(self.init_D), dtype=x.dtype, device=x.device))
+        while bool(need.any()):
+            b = int(need.nonzero()[0])
+            k = self._count
+            if k == K:  # every slot in use
+                self.full += need.sum()
+                return
+            donor = int(weight[b].argmax())
+            self.metric[k] = self.metric[donor] if bool(weight[b, donor] > 0) else init
+            self.centres[k] = x[b]
+            self.mean_x[k] = self._regressors(x[b : b + 1], v[b : b + 1], x[b : b + 1])[0, 0]
+            self.beta0[k] = y[b]
+            self.lam[k] = self.init_lambda
+            self.n_proj[k] = self.init_proj
+            self.ss[k] = self.init_S2
+            for t in (self.sum_w, self.u_proj, self.sr, self.sz, self.sse_cv, self.sw_cv):
+                t[k] = 0.0
+            if self.metric_rule == "running":
+                self._init_running(k, donor if bool(weight[b, donor] > 0) else None)
+            self.active[k] = True
+            self._count = k + 1
+            weight[:, k] = self._log_weights(x)[:, k].exp()
+            need = need & (weight[:, k] < self.w_gen)
 
     def _update_regression(self, x_r: Tensor, y: Tensor, weight: Tensor, lam: Tensor, touched: Tensor) -> None:
         """Step 2: W, x̄, β0 and the PLS statistics u_r, SS_r, SR_r, SZ_r of every projection in use."""
