@@ -231,11 +231,13 @@ def run_sdsnet(p: dict, batch: int, kind: str, seconds: float | None = None) -> 
     with torch.no_grad():
         network().learn(x[:1, :n], x[:1, n:], y[:1])
         net = network()
-        for i in range(0, x.shape[0], batch):
+        # the batches cut before the clock starts (the reference's driver is handed pointers into one array)
+        batches = [(x[i : i + batch, :n], x[i : i + batch, n:], y[i : i + batch]) for i in range(0, x.shape[0], batch)]
+        for q, qdot, u in batches:
             t0 = time.perf_counter()
-            net.learn(x[i : i + batch, :n], x[i : i + batch, n:], y[i : i + batch])
+            net.learn(q, qdot, u)
             spent += time.perf_counter() - t0
-            learnt += x[i : i + batch].shape[0]
+            learnt += q.shape[0]
             if seconds is not None and spent > seconds:
                 break
         xt = torch.from_numpy(p["xt"])
@@ -253,12 +255,12 @@ def measure(
     seconds: float = 120.0,
     say=print,  # noqa: ANN001 - a print-like callable
     settings: tuple[str, ...] = SETTINGS,
-    repeat: int = 5,
+    repeat: int = 9,
 ) -> list[dict]:
     """Every row: ``{"problem", "impl", "batch", "nmse", "units", "pairs_per_s"}`` (and ``"pairs"`` learnt,
     ``"runs"``); ``say`` gets one line per measurement, before it starts and when it is done. A measurement is
     run again, afresh, up to ``repeat`` times while it has taken under ``REPEAT_SECONDS`` in all (the cross
-    function's runs take 0.05–0.2 s each, and one such run's rate varies by up to 2× on a shared machine):
+    function's runs take 0.05–0.2 s each, and a process's first runs are up to 2× slower than its later ones):
     ``pairs_per_s`` is the median of the runs, the accuracy that of the first (every run learns the same)."""
     ref = build_reference(path)
     rows = []
@@ -288,7 +290,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=120.0,
                         help="batch 1 learns for at most this long (no nMSE if it stops early)")  # fmt: skip
     parser.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=SETTINGS, help="sdsnet's rows")
-    parser.add_argument("--repeat", type=int, default=5, help="runs of a measurement under 20 s (median pairs/s)")
+    parser.add_argument("--repeat", type=int, default=9, help="runs of a measurement under 20 s (median pairs/s)")
     parser.add_argument("--out", default="lwpr_reference.json")
     args = parser.parse_args()
     if min(args.batch) < 1 or not args.seconds > 0 or args.repeat < 1:

@@ -31,7 +31,6 @@ static double dot(const double *a, const double *b, int64_t n) {
     return s;
 }
 
-static int masked(const Net *t, int64_t i, int64_t j) { return t->diag ? i == j : j >= i; }
 
 /* log w_k(x) = -1/2 |M_k (x - c_k)|^2; dx = x - c_k, md = M_k dx */
 static double log_weight(const Net *t, int64_t k, const double *x, double *dx, double *md) {
@@ -104,7 +103,7 @@ static void init_projection(Net *t, int64_t k, int64_t j, int64_t r, double n_da
 }
 
 /* the work of one output of field k for its pair; returns whether it moves the metric (grad += its term) */
-typedef struct { double *xres, *s, *e_cv, *ytar, *ps; } Work;
+typedef struct { double *xres, *s, *e_cv, *ytar, *ps, *inv; } Work;
 
 /* ypre (if not NULL): the output's prediction before the pair, from the same projections: s_r is linear in z and
    x_r - (new mean) = (x_r - old mean) swl/(swl + w), so it is b0_old + (swl + w)/swl sum_{r < used} beta_r s_r */
@@ -118,10 +117,11 @@ static int update_output(Net *t, int64_t k, int64_t j, const double *xmz, double
     double yres = 0.0;
     for (int64_t r = 0; r < n; r++) {
         int64_t o = idx(t, k, j, r);
+        double inv = 1.0 / t->ss[o];
         s[r] = dot(t->u + o * dr, xres + r * dr, dr);
         if (r + 1 < n)
-            for (int64_t i = 0; i < dr; i++) xres[(r + 1) * dr + i] = xres[r * dr + i] - (t->sz[o * dr + i] / t->ss[o]) * s[r];
-        yres += (t->sr[o] / t->ss[o]) * s[r];
+            for (int64_t i = 0; i < dr; i++) xres[(r + 1) * dr + i] = xres[r * dr + i] - (t->sz[o * dr + i] * inv) * s[r];
+        yres += (t->sr[o] * inv) * s[r];
         if (r + 1 == used) *ypre += scale * yres;
         t->pw[o] = t->pw[o] * t->plam[o] + w;
         e_cv[r] = ymz - yres;
@@ -144,6 +144,7 @@ static int update_output(Net *t, int64_t k, int64_t j, const double *xmz, double
         t->ss[o] = lam * t->ss[o] + s[r] * ws;
         t->sr[o] = lam * t->sr[o] + ytar[r] * ws;
         for (int64_t i = 0; i < dr; i++) sz[i] = lam * sz[i] + ws * xres[r * dr + i];
+        wk->inv[r] = 1.0 / t->ss[o];
     }
     /* the projections and the fit after the update */
     double *z = xres;  /* reused */
@@ -151,12 +152,12 @@ static int update_output(Net *t, int64_t k, int64_t j, const double *xmz, double
     for (int64_t r = 0; r < n; r++) {
         int64_t o = idx(t, k, j, r);
         s[r] = dot(t->u + o * dr, z, dr);
-        for (int64_t i = 0; i < dr; i++) z[i] -= s[r] * (t->sz[o * dr + i] / t->ss[o]);
+        for (int64_t i = 0; i < dr; i++) z[i] -= s[r] * (t->sz[o * dr + i] * wk->inv[r]);
     }
     int last_ok = t->nd[idx(t, k, j, n - 1)] > 2.0 * dr;
     int64_t n_fit = last_ok ? n : n - 1;
     double fit = 0.0;
-    for (int64_t r = 0; r < n_fit; r++) fit += (t->sr[idx(t, k, j, r)] / t->ss[idx(t, k, j, r)]) * s[r];
+    for (int64_t r = 0; r < n_fit; r++) fit += (t->sr[idx(t, k, j, r)] * wk->inv[r]) * s[r];
     double e_cv_r = e_cv[(last_ok || n == 1) ? n - 1 : n - 2], e = ymz - fit;
     int64_t o0 = idx(t, k, j, 0);
     if (t->nd[o0] * (1.0 - t->plam[o0]) > 0.1) {
@@ -172,8 +173,8 @@ static int update_output(Net *t, int64_t k, int64_t j, const double *xmz, double
     for (int64_t r = 0; r < n; r++) {
         int64_t o = idx(t, k, j, r);
         int ok = t->nd[o] * (1.0 - t->plam[o]) > 0.1;
-        wk->ps[r] = ok ? s[r] / t->ss[o] : 0.0;
-        if (ok) h += s[r] * s[r] / t->ss[o];
+        wk->ps[r] = ok ? s[r] * wk->inv[r] : 0.0;
+        if (ok) h += s[r] * s[r] * wk->inv[r];
     }
     h *= w;
     E = t->ecv2[idx(t, k, j, (n == 1 || last_ok) ? n - 1 : n - 2)];
@@ -188,9 +189,9 @@ static int update_output(Net *t, int64_t k, int64_t j, const double *xmz, double
     }
     dj1dw /= big_w;
     double ww = w / big_w;
-    for (int64_t a = 0; a < d; a++)
-        for (int64_t b = 0; b < d; b++)
-            if (masked(t, a, b)) grad[a * d + b] += tm * (ww * pen[a * d + b] + (-w * md[a] * dx[b]) * dj1dw);
+    for (int64_t a = 0; a < d; a++)  /* the adapted entries: the diagonal, or the upper triangle */
+        for (int64_t b = a; b < (t->diag ? a + 1 : d); b++)
+            grad[a * d + b] += tm * (ww * pen[a * d + b] + (-w * md[a] * dx[b]) * dj1dw);
     for (int64_t r = 0; r < n; r++) {
         int64_t o = idx(t, k, j, r);
         if (t->nd[o] * (1.0 - t->plam[o]) > 0.1) {
@@ -213,8 +214,8 @@ static void maybe_add_projection(Net *t, int64_t k, int64_t j) {
     }
 }
 
-/* the penalty's gradient 4 (penalty/d) M D (D = M^T M) on the entries of M that are adapted */
-static void penalty_gradient(const Net *t, int64_t k, double *pen) {
+/* the penalty's gradient 4 (penalty/d) M D (D = M^T M, in `work`) on the entries of M that are adapted */
+static void penalty_gradient(const Net *t, int64_t k, double *pen, double *work) {
     int64_t d = t->d;
     const double *M = t->M + k * d * d;
     double scale = 4.0 * t->hp[PEN] / (double) d;
@@ -223,14 +224,16 @@ static void penalty_gradient(const Net *t, int64_t k, double *pen) {
         for (int64_t a = 0; a < d; a++) pen[a * d + a] = scale * (M[a * d + a] * (M[a * d + a] * M[a * d + a]));
         return;
     }
+    for (int64_t p = 0; p < d; p++)
+        for (int64_t b = 0; b < d; b++) {
+            double sum = 0.0;
+            for (int64_t q = 0; q < d; q++) sum += M[q * d + p] * M[q * d + b];
+            work[p * d + b] = sum;
+        }
     for (int64_t a = 0; a < d; a++)
         for (int64_t b = a; b < d; b++) {
             double sum = 0.0;
-            for (int64_t p = 0; p < d; p++) {
-                double dpb = 0.0;  /* D_pb = sum_q M_qp M_qb */
-                for (int64_t q = 0; q < d; q++) dpb += M[q * d + p] * M[q * d + b];
-                sum += M[a * d + p] * dpb;
-            }
+            for (int64_t p = 0; p < d; p++) sum += M[a * d + p] * work[p * d + b];
             pen[a * d + b] = scale * sum;
         }
 }
@@ -245,8 +248,8 @@ static void update_field(Net *t, int64_t k, const double *xr, const double *y, d
         t->mx[k * dr + i] = (swl * t->mx[k * dr + i] + w * xr[i]) * inv;
         xmz[i] = xr[i] - t->mx[k * dr + i];
     }
+    if (t->upd) penalty_gradient(t, k, pen, grad);
     memset(grad, 0, d * d * sizeof(double));
-    if (t->upd) penalty_gradient(t, k, pen);
     int64_t moving = 0;
     for (int64_t j = 0; j < m; j++) {
         double *b0 = t->b0 + k * m + j;
@@ -258,11 +261,10 @@ static void update_field(Net *t, int64_t k, const double *xr, const double *y, d
     if (moving) {  /* M <- M - alpha (the outputs' mean gradient); a step over 0.1 max|M| halves alpha instead */
         double *M = t->M + k * d * d, *alpha = t->alpha + k * d * d, big = 0.0;
         for (int64_t a = 0; a < d; a++)
-            for (int64_t b = 0; b < d; b++)
-                if (masked(t, a, b) && fabs(M[a * d + b]) > big) big = fabs(M[a * d + b]);
+            for (int64_t b = a; b < (t->diag ? a + 1 : d); b++)
+                if (fabs(M[a * d + b]) > big) big = fabs(M[a * d + b]);
         for (int64_t a = 0; a < d; a++)
-            for (int64_t b = 0; b < d; b++) {
-                if (!masked(t, a, b)) continue;
+            for (int64_t b = a; b < (t->diag ? a + 1 : d); b++) {
                 double step = alpha[a * d + b] * grad[a * d + b] / (double) moving;
                 if (step > 0.1 * big) alpha[a * d + b] *= 0.5;
                 else M[a * d + b] -= step;
@@ -333,10 +335,10 @@ int sdsnet_lwpr_sequential(int64_t *dims, const double *hp, void **buf, const do
     double *pen = malloc(d * d * sizeof(double)), *xr = malloc(dr * sizeof(double)), *xmz = malloc(dr * sizeof(double));
     double *z = malloc(dr * sizeof(double));
     Work wk = {malloc(R * dr * sizeof(double)), malloc(R * sizeof(double)), malloc(R * sizeof(double)),
-               malloc(R * sizeof(double)), malloc(R * sizeof(double))};
+               malloc(R * sizeof(double)), malloc(R * sizeof(double)), malloc(R * sizeof(double))};
     uint8_t *use = malloc(K);
     int ok = wt && lw && yk && yhat && dx && md && grad && pen && xr && xmz && z && wk.xres && wk.s && wk.e_cv && wk.ytar
-             && wk.ps && use;
+             && wk.ps && wk.inv && use;
     int64_t n = dims[N_], generic = dims[GEN_];
     const double *low = buf[LOW], *high = buf[HIGH], *qs = buf[QS];
     double *xin = malloc(d * sizeof(double)), *vb = malloc((t.nv + 1) * sizeof(double));
@@ -376,6 +378,7 @@ int sdsnet_lwpr_sequential(int64_t *dims, const double *hp, void **buf, const do
                 if (lw[k] > top) top = lw[k];
             }
         /* pass 2: each field's prediction before the pair (where it counts), then its update */
+        double inv_top = any_trusted ? exp(-top) : 0.0;  /* the trusted fields' weights are over the cut-off */
         for (int64_t j = 0; j < m; j++) yhat[j] = 0.0;
         for (int64_t k = 0; k < count; k++) {
             double w = wt[k];
@@ -390,7 +393,7 @@ int sdsnet_lwpr_sequential(int64_t *dims, const double *hp, void **buf, const do
                 update_field(&t, k, xr, yb, w, dx, md, grad, pen, xmz, &wk, fused ? yk : NULL);
             }
             if (use[k]) {
-                double a = exp(lw[k] - top);
+                double a = any_trusted ? wt[k] * inv_top : exp(lw[k] - top);
                 total += a;
                 for (int64_t j = 0; j < m; j++) yhat[j] += a * yk[j];
             }
@@ -422,6 +425,6 @@ int sdsnet_lwpr_sequential(int64_t *dims, const double *hp, void **buf, const do
     dims[COUNT_] = count;
     free(wt); free(lw); free(yk); free(yhat); free(dx); free(md); free(grad); free(pen); free(xr); free(xmz); free(z);
     free(xin); free(vb);
-    free(wk.xres); free(wk.s); free(wk.e_cv); free(wk.ytar); free(wk.ps); free(use);
+    free(wk.xres); free(wk.s); free(wk.e_cv); free(wk.ytar); free(wk.ps); free(wk.inv); free(use);
     return ok ? 0 : -1;
 }

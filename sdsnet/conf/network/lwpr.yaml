@@ -26,3 +26,7 @@ init_alpha: 0.1        # metric learning rate (no meta-learning)
 penalty: 1.0e-6        # the penalty weight γ on Σ D_ij²
 metric_rule: batch     # batch: J = the batch's mean CV error (one pair: only the penalty moves D) | running: the
                        #   field's running E/W with the reference library's step safeguards (sdsnet.lwprbench)
+update: batch          # batch: a learn call's pairs as one step (the above) | sequential: each pair in turn by the
+                       #   reference algorithm (per-projection forgetting, PRESS gradient; in C on the CPU, torch
+                       #   elsewhere; metric_rule stays batch); its hyper-parameters mean the reference library's
+                       #   mapped to the normalised input (docs/benchmarks.md, LWPR against its reference library)
