@@ -270,13 +270,14 @@ class LWPRInverse(SequentialUpdates, PLSUpdates, LearnedInverse):
         c = self._count
         cacheable = x.device.type == "cpu" and not torch.compiler.is_compiling()
         cacheable = cacheable and not (torch.is_grad_enabled() and x.requires_grad)
-        key = (self.centres[:c], self.metric[:c], *((self.seq_n[:c, 0, 0],) if self.update_kind == "sequential" else ()))
+        sequential = self.update_kind == "sequential"  # (then which fields are trusted matters too)
+        key = (self.centres[:c], self.metric[:c], *((self.seq_n[:c, 0, 0],) if sequential else ()))
         cache = self._weight_cache if cacheable else None
         if cache is not None and cache[0].shape == x.shape and cache[1][0].shape[0] == c and torch.equal(cache[0], x):
             if all(torch.equal(a, b) for a, b in zip(cache[1], key)):
                 return cache[2]
         log_w = self._log_weights(x)
-        weight = torch.softmax(self._sequential_log_weights(log_w) if self.update_kind == "sequential" else log_w, dim=-1)
+        weight = torch.softmax(self._sequential_log_weights(log_w) if sequential else log_w, dim=-1)
         if cacheable:
             self._weight_cache = (x.detach().clone(), tuple(t.clone() for t in key), weight)
         return weight
