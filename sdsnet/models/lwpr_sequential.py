@@ -73,7 +73,7 @@ class SequentialUpdates:
         keep = self._trusted(lw.shape[1])[None] & (lw.exp() > self.w_cutoff)
         return torch.where(keep | ~keep.any(-1, keepdim=True), lw, torch.full_like(lw, -torch.inf))
 
-    def _learn_sequential(self, q: Tensor, qdot: Tensor, u: Tensor, mask: Tensor | None) -> dict[str, float]:
+    def _learn_sequential(self, q: Tensor, qdot: Tensor, u: Tensor, mask: Tensor | None) -> dict[str, float | Tensor]:
         """``learn`` with ``update="sequential"`` (``learn_in_region``'s contract: the pairs of ``mask`` whose
         weighting input lies in [0, 1]^dim are learnt). ``loss``: the mean over the valid pairs of the squared error
         of each one's prediction just before it (the prequential error)."""
@@ -93,8 +93,11 @@ class SequentialUpdates:
             v = qdot / self.qdot_scale.to(qdot.dtype) if self.input == "affine" else qdot[:, :0]
             sq, n_valid, n_inside = self._torch_pairs(x, v, u, mask)
         self.__dict__["_weight_cache"] = None
-        n = max(n_valid, 1)  # Python numbers: the counts are on the host already
-        return {"loss": sq / (n * self.m), "outside": 1.0 - n_inside / n, "units": float(self._count)}
+        n = max(n_valid, 1)
+        stats = {"loss": sq / (n * self.m), "outside": 1.0 - n_inside / n, "units": float(self._count)}
+        if self.guarded:  # update_tensors' statistics are 0-dim tensors; a direct call's Python numbers (host's)
+            return {k: torch.tensor(v, dtype=u.dtype, device=u.device) for k, v in stats.items()}
+        return stats
 
     def _torch_pairs(self, x: Tensor, v: Tensor, y: Tensor, mask: Tensor | None) -> tuple[float, int, int]:
         """``lwpr_native.sequential_step`` in torch."""
