@@ -26,11 +26,12 @@ sdsnet's rows: ``LWPRInverse(input="generic")`` with the reference's hyper-param
 input and ``update="sequential"`` (``sequential``: the reference's algorithm one pair after another, in sdsnet's C
 kernel; the mapping: a metric D in input units⁻² is D/s² over inputs scaled by s, the metric's step α likewise
 α/s², the penalty s⁴·penalty; forgetting, w_gen, w_prune and add_threshold as given); the same with the default
-batch step (``mapped``); the batch step with ``metric_rule="running"`` (``running``: the metric's error from each field's running sums, and the reference's
-step safeguards); and with only D and w_gen mapped (``defaults``: sdsnet's own defaults for the rest, the
-issue's first measurement). Each sdsnet row learns the training pairs in batches of ``batch``, for at most
-``--seconds`` of learn calls (a row that stops early has no nMSE: it saw part of the pairs); pairs/s is the
-pairs learnt over the wall time of the learn calls (the median of up to ``--repeat`` runs, ``measure``).
+batch step (``mapped``); the batch step with ``metric_rule="running"`` (``running``: the metric's error from
+each field's running sums, and the reference's step safeguards); and with only D and w_gen mapped
+(``defaults``: sdsnet's own defaults for the rest, the issue's first measurement). Each sdsnet row learns the
+training pairs in batches of ``batch``, for at most ``--seconds`` of learn calls (a row that stops early has no
+nMSE: it saw part of the pairs); pairs/s is the pairs learnt over the wall time of the learn calls (the median
+of up to ``--repeat`` runs, ``measure``).
 nMSE = mean squared error / variance of the test targets, averaged over the outputs.
 """
 
