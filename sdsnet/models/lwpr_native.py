@@ -64,7 +64,7 @@ def _arguments(net: torch.nn.Module) -> tuple[ctypes.Array, ctypes.Array, ctypes
         net.w_gen, net.w_prune, net.w_cutoff, net.init_D**0.5, net.init_lambda, net.final_lambda, net.tau_lambda,
         net.init_S2, net.add_threshold, net.init_alpha, net.penalty,
     )  # fmt: skip
-    key = (hyper, tuple(buffers[name].data_ptr() for name in BUFFERS))
+    key = (hyper, tuple(map(Tensor.data_ptr, map(buffers.__getitem__, BUFFERS))))
     cached = net.__dict__.get("_native_arguments")
     if cached is None or cached[0] != key:
         dims = (  # the sizes and switches: fixed at construction
