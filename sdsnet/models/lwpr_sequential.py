@@ -22,9 +22,9 @@ One pair ``(x, x_r, y)`` (x the weighting input, x_r field k's regression input)
       the outputs, so the step is ``M ← M − α ⊙ mean over outputs``; an entry whose step would exceed
       ``0.1 max|M_ij|`` keeps its value and halves its α for good (entries of M: the diagonal, or with
       ``diag_only=False`` the upper triangle);
-   e. a projection is added to an output (up to ``max_proj``) when ``E_R/W_R < add_threshold · E_{R−1}/W_{R−1}``
-      with ``n_R > 0.99 n_0`` and ``n_R (1 − λ_R) > 0.5``; then every projection's ``n_r ← λ_r n_r + 1`` and
-      ``λ_r ← tau_lambda λ_r + (1 − tau_lambda) final_lambda``.
+   e. a projection is added to an output (up to ``max_proj``; from two on, so ``init_proj=1`` keeps one) when
+      ``E_R/W_R < add_threshold · E_{R−1}/W_{R−1}`` with ``n_R > 0.99 n_0`` and ``n_R (1 − λ_R) > 0.5``; then
+      every projection's ``n_r ← λ_r n_r + 1`` and ``λ_r ← tau_lambda λ_r + (1 − tau_lambda) final_lambda``.
 2. If no field weighs the pair more than ``w_gen``, a field is created at it (``c = x``; the metric, its α, β0 and
    the projection counts copied from the field weighing it most if that one weighs more than ``0.1 w_gen`` and is
    trusted, ``√init_D·I``, ``init_alpha``, ``y`` and ``init_proj`` otherwise); else, if two fields weigh it more than
