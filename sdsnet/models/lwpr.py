@@ -296,12 +296,12 @@ class LWPRInverse(SequentialUpdates, PLSUpdates, LearnedInverse):
 
     def _fields(self) -> tuple[Tensor, ...]:
         """The per-field buffers (dim 0 = field)."""
-        running = (self.sum_e_cv2, self.sum_e2, self.alpha) if self.metric_rule == "running" else ()
-        if self.update_kind == "sequential":
-            running = tuple(getattr(self, name) for name in SEQUENTIAL)
+        extra = (self.sum_e_cv2, self.sum_e2, self.alpha) if self.metric_rule == "running" else ()
+        if self.update_kind == "sequential":  # (sum_w and lam then mirror projection 0's seq_w and seq_lambda)
+            extra = tuple(getattr(self, name) for name in SEQUENTIAL)
         return (
             self.active, self.centres, self.metric, self.lam, self.sum_w, self.mean_x, self.beta0, self.u_proj,
-            self.ss, self.sr, self.sz, self.n_proj, self.sse_cv, self.sw_cv, *running,
+            self.ss, self.sr, self.sz, self.n_proj, self.sse_cv, self.sw_cv, *extra,
         )  # fmt: skip
 
     def _step(self, q: Tensor, qdot: Tensor, u: Tensor, inside: Tensor, valid: Tensor) -> dict[str, Tensor]:

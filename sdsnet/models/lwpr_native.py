@@ -1,11 +1,11 @@
 """The native (C) kernel of LWPR's sequential update (``LWPRInverse(update="sequential")``), on the CPU.
 
-One pair at a time, torch spends ~1 ms of dispatch on a step whose arithmetic takes a few µs: the kernel in
-``lwpr_sequential.c`` (package data) runs the batch's loop over pairs in C, on the module's float64 buffers in
-place.
-It is built like the PDA map's kernels (``sdsnet.models.native_build``); where it cannot be had (no compiler),
-or the buffers are not on the CPU, ``lwpr_sequential`` runs the same algorithm in torch. ``ENABLED = False``
-(or ``SDSNET_NATIVE=0``) forces the torch code.
+One pair at a time, torch spends ~2.5 ms of dispatch on a step whose arithmetic takes ~2 µs (394 against
+~5e5 pairs/s on the cross function): the kernel in ``lwpr_sequential.c`` (package data) runs the batch's loop
+over pairs in C, on the module's float64 buffers in place. It is built like the PDA map's kernels
+(``sdsnet.models.native_build``); where it cannot be had (no compiler), or the buffers are not on the CPU or
+not float64, ``lwpr_sequential`` runs the same algorithm in torch. ``ENABLED = False`` (or ``SDSNET_NATIVE=0``)
+forces the torch code.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ SOURCE = resources.files("sdsnet.models").joinpath("lwpr_sequential.c").read_tex
 
 ENABLED = os.environ.get("SDSNET_NATIVE", "1") != "0"
 
-# the kernel's buffers, in its order (lwpr_native_source's enum)
+# the kernel's buffers, in its order (the buffer enum of lwpr_sequential.c)
 BUFFERS = (
     "active", "centres", "metric", "lam", "sum_w", "mean_x", "beta0", "u_proj", "ss", "sr", "sz", "n_proj",
     "seq_sxy", "seq_lambda", "seq_w", "seq_n", "seq_e_cv2", "seq_e2", "seq_h", "seq_r", "alpha",

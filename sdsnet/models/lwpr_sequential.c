@@ -330,22 +330,22 @@ int sdsnet_lwpr_sequential(int64_t *dims, const double *hp, void **buf, const do
     int64_t d = t.d, dr = t.dr, m = t.m, K = t.K, R = t.R, count = dims[COUNT_];
     /* below this weight a field is neither updated nor can it matter to creation, a donor or pruning */
     double floor_w = hp[WCUT] < 0.1 * hp[WGEN] ? hp[WCUT] : 0.1 * hp[WGEN], log_floor = log(floor_w);
-    double *wt = malloc(K * sizeof(double)), *lw = malloc(K * sizeof(double)), *yk = malloc(K * m * sizeof(double)), *yhat = malloc(m * sizeof(double));
-    double *dx = malloc(d * sizeof(double)), *md = malloc(d * sizeof(double)), *grad = malloc(d * d * sizeof(double));
-    double *pen = malloc(d * d * sizeof(double)), *xr = malloc(dr * sizeof(double)), *xmz = malloc(dr * sizeof(double));
-    double *z = malloc(dr * sizeof(double));
-    Work wk = {malloc(R * dr * sizeof(double)), malloc(R * sizeof(double)), malloc(R * sizeof(double)),
-               malloc(R * sizeof(double)), malloc(R * sizeof(double)), malloc(R * sizeof(double))};
-    uint8_t *use = malloc(K);
-    int ok = wt && lw && yk && yhat && dx && md && grad && pen && xr && xmz && z && wk.xres && wk.s && wk.e_cv && wk.ytar
-             && wk.ps && wk.inv && use;
     int64_t n = dims[N_], generic = dims[GEN_];
     const double *low = buf[LOW], *high = buf[HIGH], *qs = buf[QS];
-    double *xin = malloc(d * sizeof(double)), *vb = malloc((t.nv + 1) * sizeof(double));
-    ok = ok && xin && vb;
+    /* working memory, one block: per field, per output, per input and per projection */
+    double *block = malloc((3 * K + 2 * m + 3 * d + 2 * d * d + 3 * dr + R * dr + 5 * R + t.nv + 1) * sizeof(double));
+    if (!block) return -1;
+    double *next = block;
+#define TAKE(size) (next += (size), next - (size))
+    double *wt = TAKE(K), *lw = TAKE(K), *use_d = TAKE(K), *yk = TAKE(m), *yhat = TAKE(m);
+    double *dx = TAKE(d), *md = TAKE(d), *xin = TAKE(d), *grad = TAKE(d * d), *pen = TAKE(d * d);
+    double *xr = TAKE(dr), *xmz = TAKE(dr), *z = TAKE(dr), *vb = TAKE(t.nv + 1);
+    Work wk = {TAKE(R * dr), TAKE(R), TAKE(R), TAKE(R), TAKE(R), TAKE(R)};
+#undef TAKE
+    uint8_t *use = (uint8_t *) use_d;  /* K flags in K doubles' room */
     *sq_err = 0.0;
     counts[0] = counts[1] = 0;
-    for (int64_t b = 0; ok && b < batch; b++) {
+    for (int64_t b = 0; b < batch; b++) {
         if (valid && !valid[b]) continue;
         const double *yb = y + b * m, *xb = xin;
         int inside = 1;
@@ -423,8 +423,6 @@ int sdsnet_lwpr_sequential(int64_t *dims, const double *hp, void **buf, const do
         }
     }
     dims[COUNT_] = count;
-    free(wt); free(lw); free(yk); free(yhat); free(dx); free(md); free(grad); free(pen); free(xr); free(xmz); free(z);
-    free(xin); free(vb);
-    free(wk.xres); free(wk.s); free(wk.e_cv); free(wk.ytar); free(wk.ps); free(wk.inv); free(use);
-    return ok ? 0 : -1;
+    free(block);
+    return 0;
 }
